@@ -1,0 +1,46 @@
+"""The agents compared in the paper, as configurations of one training program."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from dtguided.algos.ppo import PPOConfig
+from dtguided.guidance.dt_agent import DTAction
+from dtguided.guidance.priors import Prior
+from dtguided.guidance.schedules import GuidanceSchedule
+from dtguided.guidance.utilities import Utility
+
+AGENTS = ("dt", "ppo", "dt-ppo")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """What acts and what learns.
+
+    ``dt``: the DT agent alone (acts from p_DT, never updates a network).
+    ``ppo``: plain PPO (guidance weight 0).
+    ``dt-ppo``: DT-guided PPO, logits = actor logits + w * log p_DT.
+    """
+
+    kind: str = "dt-ppo"
+    utility: Utility | None = None
+    prior: Prior = field(default_factory=Prior)
+    schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
+    dt_action: DTAction = "sample"
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def __post_init__(self) -> None:
+        if self.kind not in AGENTS:
+            raise ValueError(f"unknown agent {self.kind!r}; expected one of {', '.join(AGENTS)}")
+        if self.dt_action not in ("sample", "argmax"):
+            raise ValueError(f"unknown DT action rule {self.dt_action!r}; expected sample or argmax")
+        if self.uses_utility and self.utility is None:
+            raise ValueError(f"agent {self.kind!r} needs a utility")
+
+    @property
+    def learns(self) -> bool:
+        return self.kind != "dt"
+
+    @property
+    def uses_utility(self) -> bool:
+        return self.kind in ("dt", "dt-ppo")

@@ -1,0 +1,67 @@
+"""Separate 64x64 tanh actor and critic MLPs, SB3's orthogonal initialisation.
+
+Parameters are initialised with NumPy, outside any jitted function: an orthogonal init (a QR
+factorisation) inside a jitted, vmapped program deadlocks XLA's CPU threads on small machines.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Params = dict[str, list[dict[str, jax.Array]]]
+_INIT_STREAM = 0x696E6974  # keeps initialisation seeds apart from the other streams of a run
+
+
+def orthogonal(rng: np.random.Generator, fan_in: int, fan_out: int, gain: float) -> np.ndarray:
+    """A (semi-)orthogonal ``[fan_in, fan_out]`` matrix scaled by ``gain`` (as torch's init)."""
+    a = rng.standard_normal((max(fan_in, fan_out), min(fan_in, fan_out)))
+    q, r = np.linalg.qr(a)
+    q *= np.sign(np.diag(r))
+    q = q if fan_in >= fan_out else q.T
+    return (gain * q).astype(np.float32)
+
+
+def init_mlp(
+    rng: np.random.Generator, sizes: tuple[int, ...], out_gain: float
+) -> list[dict[str, jax.Array]]:
+    """Layers ``sizes[0] -> ... -> sizes[-1]``: gain sqrt(2) hidden, ``out_gain`` last, zero bias."""
+    layers = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        gain = out_gain if i == len(sizes) - 2 else math.sqrt(2)
+        layers.append(
+            {
+                "w": jnp.asarray(orthogonal(rng, fan_in, fan_out, gain)),
+                "b": jnp.zeros(fan_out, dtype=jnp.float32),
+            }
+        )
+    return layers
+
+
+def init_actor_critic(
+    seed: int, obs_dim: int, num_actions: int, hidden: tuple[int, ...] = (64, 64)
+) -> Params:
+    """Actor (policy head gain 0.01) and critic (value head gain 1.0) for one run's seed."""
+    rng = np.random.default_rng([_INIT_STREAM, seed])
+    return {
+        "actor": init_mlp(rng, (obs_dim, *hidden, num_actions), 0.01),
+        "critic": init_mlp(rng, (obs_dim, *hidden, 1), 1.0),
+    }
+
+
+def mlp(layers: list[dict[str, jax.Array]], x: jax.Array) -> jax.Array:
+    """Tanh hidden layers, linear output."""
+    for layer in layers[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
+def actor_logits(params: Params, obs: jax.Array) -> jax.Array:
+    return mlp(params["actor"], obs.astype(jnp.float32))
+
+
+def critic_value(params: Params, obs: jax.Array) -> jax.Array:
+    return mlp(params["critic"], obs.astype(jnp.float32))[..., 0]

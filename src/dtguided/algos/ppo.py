@@ -1,0 +1,175 @@
+"""PPO with Stable-Baselines3's defaults, every detail in this one file.
+
+The guidance term ``w * log p_DT(s)`` is stored with each transition and added to the actor's
+logits again when the update recomputes log-probs, so the PPO ratio measures only the network's
+change. Plain PPO is the same code with that term zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from dtguided.algos.networks import Params, actor_logits, critic_value
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """SB3's PPO defaults (the paper's Table 1), one environment per run."""
+
+    learning_rate: float = 3e-4
+    n_steps: int = 2048
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantage: bool = True
+    adam_eps: float = 1e-5
+    hidden: tuple[int, ...] = (64, 64)
+    #: SB3 adds gamma * V(final obs) to the reward of a truncated step; the authors' code
+    #: treated truncation as termination.
+    bootstrap_truncation: bool = True
+
+    def __post_init__(self) -> None:
+        if self.n_steps % self.batch_size:
+            raise ValueError(
+                f"n_steps ({self.n_steps}) must be a multiple of batch_size ({self.batch_size})"
+            )
+
+    @property
+    def minibatches_per_update(self) -> int:
+        return self.n_epochs * (self.n_steps // self.batch_size)
+
+
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    """Global-norm gradient clipping, then Adam (eps 1e-5), over actor and critic together."""
+    return optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm),
+        optax.adam(config.learning_rate, eps=config.adam_eps),
+    )
+
+
+class Transition(NamedTuple):
+    """One environment step as PPO needs it (arrays gain a leading time axis in a rollout)."""
+
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array  # with the truncation bootstrap already added where it applies
+    done: jax.Array  # the episode ended after this step (terminated or truncated)
+    guidance: jax.Array  # [num_actions]: w * log p_DT(obs), added to the actor's logits
+
+
+def policy_logits(params: Params, obs: jax.Array, guidance: jax.Array) -> jax.Array:
+    """The fused policy (paper §3.3): network logits plus the weighted DT log-prior."""
+    return actor_logits(params, obs) + guidance
+
+
+def gae(
+    rewards: jax.Array, values: jax.Array, dones: jax.Array, last_value: jax.Array,
+    gamma: float, gae_lambda: float,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over a rollout ``[T]``; returns (advantages, returns).
+
+    ``dones[t]`` cuts the recursion after step t; ``last_value`` is V of the observation that
+    follows the rollout.
+    """
+    next_values = jnp.append(values[1:], last_value)
+    not_done = 1.0 - dones.astype(jnp.float32)
+    deltas = rewards + gamma * next_values * not_done - values
+
+    def backwards(advantage, inputs):
+        delta, keep = inputs
+        advantage = delta + gamma * gae_lambda * keep * advantage
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(backwards, jnp.float32(0.0), (deltas, not_done), reverse=True)
+    return advantages, advantages + values
+
+
+class Batch(NamedTuple):
+    """A minibatch for the PPO loss."""
+
+    obs: jax.Array
+    action: jax.Array
+    old_log_prob: jax.Array
+    advantage: jax.Array
+    returns: jax.Array
+    guidance: jax.Array
+    weight: jax.Array  # per-sample importance weight (1 for plain PPO)
+
+
+def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array, dict]:
+    """Clipped surrogate + vf_coef * value MSE + ent_coef * (-entropy), as SB3 computes them."""
+    logits = policy_logits(params, batch.obs, batch.guidance)
+    log_probs = jax.nn.log_softmax(logits)
+    log_prob = jnp.take_along_axis(log_probs, batch.action[:, None], axis=-1)[:, 0]
+    advantage = batch.advantage
+    if config.normalize_advantage:
+        advantage = (advantage - advantage.mean()) / (advantage.std(ddof=1) + 1e-8)
+    ratio = jnp.exp(log_prob - batch.old_log_prob)
+    clipped = jnp.clip(ratio, 1.0 - config.clip_range, 1.0 + config.clip_range)
+    policy_loss = -jnp.mean(batch.weight * jnp.minimum(advantage * ratio, advantage * clipped))
+    value = critic_value(params, batch.obs)
+    value_loss = jnp.mean(batch.weight * (batch.returns - value) ** 2)
+    entropy = -jnp.mean(jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1))
+    loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+    td_error = batch.returns - value
+    return loss, {"policy_loss": policy_loss, "value_loss": value_loss, "td_error": td_error}
+
+
+def rollout_batch(rollout: Transition, last_value: jax.Array, config: PPOConfig) -> Batch:
+    """The whole rollout as one batch with its advantages and returns."""
+    advantages, returns = gae(
+        rollout.reward, rollout.value, rollout.done, last_value, config.gamma, config.gae_lambda
+    )
+    return Batch(
+        rollout.obs, rollout.action, rollout.log_prob, advantages, returns, rollout.guidance,
+        jnp.ones_like(advantages),
+    )
+
+
+class LearnerState(NamedTuple):
+    params: Params
+    opt_state: optax.OptState
+
+
+def gradient_step(
+    learner: LearnerState, batch: Batch, config: PPOConfig
+) -> tuple[LearnerState, dict]:
+    """One optimiser step on one minibatch."""
+    (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(learner.params, batch, config)
+    updates, opt_state = make_optimizer(config).update(grads, learner.opt_state, learner.params)
+    return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
+
+
+def update(
+    learner: LearnerState, batch: Batch, key: jax.Array, config: PPOConfig
+) -> LearnerState:
+    """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches."""
+    n_minibatches = config.n_steps // config.batch_size
+
+    def epoch(learner, epoch_key):
+        order = jax.random.permutation(epoch_key, config.n_steps)
+        minibatches = jax.tree.map(
+            lambda x: x[order].reshape(n_minibatches, config.batch_size, *x.shape[1:]), batch
+        )
+
+        def step(learner, minibatch):
+            learner, _ = gradient_step(learner, minibatch, config)
+            return learner, None
+
+        learner, _ = jax.lax.scan(step, learner, minibatches)
+        return learner, None
+
+    learner, _ = jax.lax.scan(epoch, learner, jax.random.split(key, config.n_epochs))
+    return learner

@@ -1,0 +1,226 @@
+"""Training counted in episodes, every seed of a run vmapped into one jitted program.
+
+One *iteration* collects ``n_steps`` environment steps and (for learning agents) runs the PPO
+update; the host repeats jitted iterations until every run has completed the requested number of
+episodes, reporting progress in between. Each run depends only on its own seed: which other
+seeds share the batch, and how long they train, does not change its numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dtguided.algos.agents import AgentConfig
+from dtguided.algos.networks import actor_logits, critic_value, init_actor_critic
+from dtguided.algos.ppo import LearnerState, Transition, make_optimizer, rollout_batch, update
+from dtguided.envs.base import Env
+from dtguided.guidance.dt_agent import dt_logits
+from dtguided.guidance.utilities import check_utility
+
+_RUN_STREAM = 0x72756E  # keeps a run's key apart from its init and maze streams
+
+
+class EpisodeLog(NamedTuple):
+    """Per-episode records, a fixed buffer of the first ``episodes`` episodes of a run."""
+
+    returns: jax.Array  # float32 [E]: undiscounted sum of rewards
+    lengths: jax.Array  # int32 [E]
+    weights: jax.Array  # float32 [E]: the guidance weight w at the episode's last action
+    end_steps: jax.Array  # int32 [E]: the run's environment step count when the episode ended
+    count: jax.Array  # int32: episodes completed so far (may exceed E; later ones not kept)
+
+
+class RunState(NamedTuple):
+    learner: LearnerState
+    env_state: Any
+    obs: jax.Array
+    belief: Any
+    key: jax.Array
+    env_steps: jax.Array
+    minibatches: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+    log: EpisodeLog
+
+
+def _empty_log(episodes: int) -> EpisodeLog:
+    return EpisodeLog(
+        jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, jnp.int32),
+        jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, jnp.int32), jnp.int32(0),
+    )
+
+
+def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes: int) -> RunState:
+    """A run's starting state; runs outside jit (NumPy init avoids the QR deadlock)."""
+    params = init_actor_critic(seed, env.obs_shape[0], env.num_actions, agent.ppo.hidden)
+    learner = LearnerState(params, make_optimizer(agent.ppo).init(params))
+    key, reset_key = jax.random.split(jax.random.fold_in(jax.random.key(seed), _RUN_STREAM))
+    obs, env_state = env.reset(reset_key, env_params)
+    belief = agent.utility.init(env_params) if agent.uses_utility else ()
+    zero = jnp.int32(0)
+    return RunState(
+        learner, env_state, obs, belief, key, zero, zero, jnp.float32(0.0), zero,
+        _empty_log(episodes),
+    )
+
+
+def _record(log: EpisodeLog, done: jax.Array, ret, length, weight, step) -> EpisodeLog:
+    capacity = log.returns.shape[0]
+    slot = jnp.where(done & (log.count < capacity), log.count, capacity)  # capacity: dropped
+    return EpisodeLog(
+        log.returns.at[slot].set(ret, mode="drop"),
+        log.lengths.at[slot].set(length, mode="drop"),
+        log.weights.at[slot].set(weight, mode="drop"),
+        log.end_steps.at[slot].set(step, mode="drop"),
+        log.count + done.astype(jnp.int32),
+    )
+
+
+def env_step(
+    state: RunState, env: Env, env_params: Any, agent: AgentConfig
+) -> tuple[RunState, Transition]:
+    """Act, step the environment, update the belief, log the episode and reset where it ended."""
+    key, act_key, step_key, reset_key = jax.random.split(state.key, 4)
+    params = state.learner.params
+    if agent.uses_utility:
+        utilities = agent.utility(state.belief, state.obs, env_params)
+        log_prior = agent.prior.log_prob(utilities)
+    if agent.kind == "dt":
+        weight = jnp.float32(1.0)
+        guidance = jnp.zeros(env.num_actions, jnp.float32)
+        logits = dt_logits(utilities, log_prior, agent.dt_action)
+    else:
+        weight = (
+            agent.schedule.weight(state.env_steps, state.minibatches)
+            if agent.kind == "dt-ppo" else jnp.float32(0.0)
+        )
+        guidance = weight * log_prior if agent.kind == "dt-ppo" else jnp.zeros(env.num_actions)
+        logits = actor_logits(params, state.obs) + guidance
+    action = jax.random.categorical(act_key, logits)
+    log_prob = jax.nn.log_softmax(logits)[action]
+    value = critic_value(params, state.obs)
+
+    ts = env.step(step_key, state.env_state, action, env_params)
+    belief = (
+        agent.utility.update(state.belief, state.obs, action, ts.obs, env_params)
+        if agent.uses_utility else state.belief
+    )
+    done = ts.terminated | ts.truncated
+    reward = ts.reward
+    if agent.ppo.bootstrap_truncation:
+        reward = reward + jnp.where(
+            ts.truncated, agent.ppo.gamma * critic_value(params, ts.obs), 0.0
+        )
+    episode_return = state.episode_return + ts.reward
+    episode_length = state.episode_length + 1
+    env_steps = state.env_steps + 1
+    log = _record(state.log, done, episode_return, episode_length, weight, env_steps)
+
+    reset_obs, reset_state = env.reset(reset_key, env_params)
+    obs = jnp.where(done, reset_obs, ts.obs)
+    env_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
+    next_state = RunState(
+        state.learner, env_state, obs, belief, key, env_steps, state.minibatches,
+        jnp.where(done, 0.0, episode_return), jnp.where(done, 0, episode_length), log,
+    )
+    transition = Transition(state.obs, action, log_prob, value, reward, done, guidance)
+    return next_state, transition
+
+
+def iteration(state: RunState, env_params: Any, env: Env, agent: AgentConfig) -> RunState:
+    """Collect one rollout of ``n_steps``; then one PPO update if the agent learns."""
+
+    def step(state, _):
+        return env_step(state, env, env_params, agent)
+
+    state, rollout = jax.lax.scan(step, state, length=agent.ppo.n_steps)
+    if not agent.learns:
+        return state
+    key, update_key = jax.random.split(state.key)
+    batch = rollout_batch(rollout, critic_value(state.learner.params, state.obs), agent.ppo)
+    learner = update(state.learner, batch, update_key, agent.ppo)
+    return state._replace(
+        learner=learner, key=key,
+        minibatches=state.minibatches + agent.ppo.minibatches_per_update,
+    )
+
+
+@dataclass
+class TrainResult:
+    """Per-run, per-episode records (NumPy arrays ``[runs, episodes]``) and costs."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    weights: np.ndarray
+    end_steps: np.ndarray
+    wall_times: np.ndarray  # seconds since training began, at the end of the episode's iteration
+    env_steps: np.ndarray  # [runs]: steps each run took to finish its episodes
+    compile_seconds: float
+    train_seconds: float
+    iterations: int
+
+
+def stack_runs(runs: Sequence[Any]) -> Any:
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *runs)
+
+
+def compile_iteration(env: Env, agent: AgentConfig, state: RunState, env_params: Any):
+    """AOT-compile the vmapped iteration for this batch shape; returns (compiled, seconds)."""
+    start = time.perf_counter()
+    program = jax.jit(
+        jax.vmap(lambda s, p: iteration(s, p, env, agent)), donate_argnums=0
+    )
+    compiled = program.lower(state, env_params).compile()
+    return compiled, time.perf_counter() - start
+
+
+def train(
+    env: Env,
+    agent: AgentConfig,
+    seeds: Sequence[int],
+    env_params: Sequence[Any],
+    episodes: int,
+    progress: Callable[[int, int], None] | None = None,
+) -> TrainResult:
+    """Train one run per seed until each has completed ``episodes`` episodes.
+
+    ``env_params[i]`` configures run i (e.g. its maze); ``progress(done, total)`` is called
+    between iterations with the episodes completed by the slowest run.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if len(seeds) < 1 or len(seeds) != len(env_params):
+        raise ValueError("need at least one seed and one env params per seed")
+    if agent.uses_utility:
+        obs, _ = env.reset(jax.random.key(0), env_params[0])
+        check_utility(agent.utility, obs, env_params[0], env.num_actions)
+    params = stack_runs(env_params)
+    state = stack_runs([init_run(s, env, p, agent, episodes) for s, p in zip(seeds, env_params)])
+    compiled, compile_seconds = compile_iteration(env, agent, state, params)
+    start = time.perf_counter()
+    wall_times = np.zeros((len(seeds), episodes))
+    counts = np.zeros(len(seeds), dtype=np.int64)
+    iterations = 0
+    while counts.min() < episodes:
+        state = compiled(state, params)
+        new_counts = np.minimum(np.asarray(state.log.count), episodes)
+        elapsed = time.perf_counter() - start
+        for run in np.flatnonzero(new_counts > counts):
+            wall_times[run, counts[run]:new_counts[run]] = elapsed
+        counts = new_counts
+        iterations += 1
+        if progress is not None:
+            progress(int(counts.min()), episodes)
+    log = jax.tree.map(np.asarray, state.log)
+    return TrainResult(
+        returns=log.returns, lengths=log.lengths, weights=log.weights, end_steps=log.end_steps,
+        wall_times=wall_times, env_steps=log.end_steps[:, -1], compile_seconds=compile_seconds,
+        train_seconds=time.perf_counter() - start, iterations=iterations,
+    )
