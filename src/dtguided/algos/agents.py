@@ -33,7 +33,9 @@ class AgentConfig:
         if self.kind not in AGENTS:
             raise ValueError(f"unknown agent {self.kind!r}; expected one of {', '.join(AGENTS)}")
         if self.dt_action not in ("sample", "argmax"):
-            raise ValueError(f"unknown DT action rule {self.dt_action!r}; expected sample or argmax")
+            raise ValueError(
+                f"unknown DT action rule {self.dt_action!r}; expected sample or argmax"
+            )
         if self.uses_utility and self.utility is None:
             raise ValueError(f"agent {self.kind!r} needs a utility")
 

@@ -6,6 +6,7 @@ factorisation) inside a jitted, vmapped program deadlocks XLA's CPU threads on s
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import jax
@@ -28,9 +29,9 @@ def orthogonal(rng: np.random.Generator, fan_in: int, fan_out: int, gain: float)
 def init_mlp(
     rng: np.random.Generator, sizes: tuple[int, ...], out_gain: float
 ) -> list[dict[str, jax.Array]]:
-    """Layers ``sizes[0] -> ... -> sizes[-1]``: gain sqrt(2) hidden, ``out_gain`` last, zero bias."""
+    """Layers through ``sizes``: gain sqrt(2) hidden, ``out_gain`` last, zero biases."""
     layers = []
-    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
         gain = out_gain if i == len(sizes) - 2 else math.sqrt(2)
         layers.append(
             {

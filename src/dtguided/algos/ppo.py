@@ -75,8 +75,12 @@ def policy_logits(params: Params, obs: jax.Array, guidance: jax.Array) -> jax.Ar
 
 
 def gae(
-    rewards: jax.Array, values: jax.Array, dones: jax.Array, last_value: jax.Array,
-    gamma: float, gae_lambda: float,
+    rewards: jax.Array,
+    values: jax.Array,
+    dones: jax.Array,
+    last_value: jax.Array,
+    gamma: float,
+    gae_lambda: float,
 ) -> tuple[jax.Array, jax.Array]:
     """Generalised advantage estimation over a rollout ``[T]``; returns (advantages, returns).
 
@@ -133,7 +137,12 @@ def rollout_batch(rollout: Transition, last_value: jax.Array, config: PPOConfig)
         rollout.reward, rollout.value, rollout.done, last_value, config.gamma, config.gae_lambda
     )
     return Batch(
-        rollout.obs, rollout.action, rollout.log_prob, advantages, returns, rollout.guidance,
+        rollout.obs,
+        rollout.action,
+        rollout.log_prob,
+        advantages,
+        returns,
+        rollout.guidance,
         jnp.ones_like(advantages),
     )
 
@@ -152,9 +161,7 @@ def gradient_step(
     return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
 
 
-def update(
-    learner: LearnerState, batch: Batch, key: jax.Array, config: PPOConfig
-) -> LearnerState:
+def update(learner: LearnerState, batch: Batch, key: jax.Array, config: PPOConfig) -> LearnerState:
     """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches."""
     n_minibatches = config.n_steps // config.batch_size
 

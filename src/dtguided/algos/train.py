@@ -52,8 +52,11 @@ class RunState(NamedTuple):
 
 def _empty_log(episodes: int) -> EpisodeLog:
     return EpisodeLog(
-        jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, jnp.int32),
-        jnp.zeros(episodes, jnp.float32), jnp.zeros(episodes, jnp.int32), jnp.int32(0),
+        jnp.zeros(episodes, jnp.float32),
+        jnp.zeros(episodes, jnp.int32),
+        jnp.zeros(episodes, jnp.float32),
+        jnp.zeros(episodes, jnp.int32),
+        jnp.int32(0),
     )
 
 
@@ -66,7 +69,15 @@ def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes:
     belief = agent.utility.init(env_params) if agent.uses_utility else ()
     zero = jnp.int32(0)
     return RunState(
-        learner, env_state, obs, belief, key, zero, zero, jnp.float32(0.0), zero,
+        learner,
+        env_state,
+        obs,
+        belief,
+        key,
+        zero,
+        zero,
+        jnp.float32(0.0),
+        zero,
         _empty_log(episodes),
     )
 
@@ -99,7 +110,8 @@ def env_step(
     else:
         weight = (
             agent.schedule.weight(state.env_steps, state.minibatches)
-            if agent.kind == "dt-ppo" else jnp.float32(0.0)
+            if agent.kind == "dt-ppo"
+            else jnp.float32(0.0)
         )
         guidance = weight * log_prior if agent.kind == "dt-ppo" else jnp.zeros(env.num_actions)
         logits = actor_logits(params, state.obs) + guidance
@@ -110,7 +122,8 @@ def env_step(
     ts = env.step(step_key, state.env_state, action, env_params)
     belief = (
         agent.utility.update(state.belief, state.obs, action, ts.obs, env_params)
-        if agent.uses_utility else state.belief
+        if agent.uses_utility
+        else state.belief
     )
     done = ts.terminated | ts.truncated
     reward = ts.reward
@@ -127,8 +140,16 @@ def env_step(
     obs = jnp.where(done, reset_obs, ts.obs)
     env_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
     next_state = RunState(
-        state.learner, env_state, obs, belief, key, env_steps, state.minibatches,
-        jnp.where(done, 0.0, episode_return), jnp.where(done, 0, episode_length), log,
+        state.learner,
+        env_state,
+        obs,
+        belief,
+        key,
+        env_steps,
+        state.minibatches,
+        jnp.where(done, 0.0, episode_return),
+        jnp.where(done, 0, episode_length),
+        log,
     )
     transition = Transition(state.obs, action, log_prob, value, reward, done, guidance)
     return next_state, transition
@@ -147,7 +168,8 @@ def iteration(state: RunState, env_params: Any, env: Env, agent: AgentConfig) ->
     batch = rollout_batch(rollout, critic_value(state.learner.params, state.obs), agent.ppo)
     learner = update(state.learner, batch, update_key, agent.ppo)
     return state._replace(
-        learner=learner, key=key,
+        learner=learner,
+        key=key,
         minibatches=state.minibatches + agent.ppo.minibatches_per_update,
     )
 
@@ -174,9 +196,7 @@ def stack_runs(runs: Sequence[Any]) -> Any:
 def compile_iteration(env: Env, agent: AgentConfig, state: RunState, env_params: Any):
     """AOT-compile the vmapped iteration for this batch shape; returns (compiled, seconds)."""
     start = time.perf_counter()
-    program = jax.jit(
-        jax.vmap(lambda s, p: iteration(s, p, env, agent)), donate_argnums=0
-    )
+    program = jax.jit(jax.vmap(lambda s, p: iteration(s, p, env, agent)), donate_argnums=0)
     compiled = program.lower(state, env_params).compile()
     return compiled, time.perf_counter() - start
 
@@ -202,7 +222,8 @@ def train(
         obs, _ = env.reset(jax.random.key(0), env_params[0])
         check_utility(agent.utility, obs, env_params[0], env.num_actions)
     params = stack_runs(env_params)
-    state = stack_runs([init_run(s, env, p, agent, episodes) for s, p in zip(seeds, env_params)])
+    runs = zip(seeds, env_params, strict=True)
+    state = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
     compiled, compile_seconds = compile_iteration(env, agent, state, params)
     start = time.perf_counter()
     wall_times = np.zeros((len(seeds), episodes))
@@ -213,14 +234,20 @@ def train(
         new_counts = np.minimum(np.asarray(state.log.count), episodes)
         elapsed = time.perf_counter() - start
         for run in np.flatnonzero(new_counts > counts):
-            wall_times[run, counts[run]:new_counts[run]] = elapsed
+            wall_times[run, counts[run] : new_counts[run]] = elapsed
         counts = new_counts
         iterations += 1
         if progress is not None:
             progress(int(counts.min()), episodes)
     log = jax.tree.map(np.asarray, state.log)
     return TrainResult(
-        returns=log.returns, lengths=log.lengths, weights=log.weights, end_steps=log.end_steps,
-        wall_times=wall_times, env_steps=log.end_steps[:, -1], compile_seconds=compile_seconds,
-        train_seconds=time.perf_counter() - start, iterations=iterations,
+        returns=log.returns,
+        lengths=log.lengths,
+        weights=log.weights,
+        end_steps=log.end_steps,
+        wall_times=wall_times,
+        env_steps=log.end_steps[:, -1],
+        compile_seconds=compile_seconds,
+        train_seconds=time.perf_counter() - start,
+        iterations=iterations,
     )

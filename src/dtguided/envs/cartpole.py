@@ -74,4 +74,6 @@ class CartPole:
             jnp.abs(physics[2]) > params.theta_threshold
         )
         truncated = (time >= params.max_steps) & ~terminated
-        return TimeStep(physics, CartPoleState(physics, time), jnp.float32(1.0), terminated, truncated)
+        return TimeStep(
+            physics, CartPoleState(physics, time), jnp.float32(1.0), terminated, truncated
+        )

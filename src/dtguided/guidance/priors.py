@@ -40,5 +40,7 @@ class Prior:
             positive = jnp.maximum(utilities, 0.0)
             total = jnp.sum(positive)
             uniform = jnp.full_like(positive, 1.0 / positive.shape[-1])
-            log_p = jnp.log(jnp.where(total > 0, positive / jnp.where(total > 0, total, 1.0), uniform))
+            log_p = jnp.log(
+                jnp.where(total > 0, positive / jnp.where(total > 0, total, 1.0), uniform)
+            )
         return jnp.maximum(log_p, LOG_FLOOR)

@@ -28,10 +28,13 @@ class GuidanceSchedule:
     def __post_init__(self) -> None:
         if self.kind not in ("linear", "exponential", "constant", "per-call"):
             raise ValueError(
-                f"unknown schedule {self.kind!r}; expected linear, exponential, constant or per-call"
+                f"unknown schedule {self.kind!r}; "
+                "expected linear, exponential, constant or per-call"
             )
         if self.kind in ("linear", "exponential") and not self.steps > 0:
             raise ValueError(f"schedule length must be > 0 steps, got {self.steps}")
+        if not 0 <= self.value <= 1:
+            raise ValueError(f"a constant guidance weight must be in [0, 1], got {self.value}")
         if self.decrement < 0:
             raise ValueError(f"decrement must be >= 0, got {self.decrement}")
 
@@ -46,7 +49,7 @@ class GuidanceSchedule:
             w = jnp.full_like(t, self.value)
         else:
             w = 1.0 - self.decrement * (t + minibatches.astype(jnp.float32))
-        return jnp.clip(w, 0.0, None) if self.kind != "constant" else w
+        return jnp.clip(w, 0.0, 1.0)
 
 
 def linear(steps: int = 10_000) -> GuidanceSchedule:

@@ -34,8 +34,9 @@ def _no_belief(env_params: Any) -> Belief:
     return ()
 
 
-def _keep_belief(belief: Belief, obs: jax.Array, action: jax.Array, next_obs: jax.Array,
-                 env_params: Any) -> Belief:
+def _keep_belief(
+    belief: Belief, obs: jax.Array, action: jax.Array, next_obs: jax.Array, env_params: Any
+) -> Belief:
     del obs, action, next_obs, env_params
     return belief
 
@@ -68,7 +69,9 @@ def check_utility(utility: Utility, obs: jax.Array, env_params: Any, num_actions
     try:
         shape = jax.eval_shape(lambda: utility(belief, obs, env_params)).shape
     except Exception as error:  # the user's function failed to trace: say which one
-        raise ValueError(f"utility {utility.name!r} failed on observation {obs}: {error}") from error
+        raise ValueError(
+            f"utility {utility.name!r} failed on observation {obs}: {error}"
+        ) from error
     if shape != (num_actions,):
         raise ValueError(
             f"utility {utility.name!r} returned shape {shape}; expected ({num_actions},), "
@@ -138,8 +141,13 @@ def maze_utility(
     def init(params: MazeParams) -> jax.Array:
         return jnp.zeros(params.openings.shape, dtype=bool)
 
-    def update(belief: jax.Array, obs: jax.Array, action: jax.Array, next_obs: jax.Array,
-               params: MazeParams) -> jax.Array:
+    def update(
+        belief: jax.Array,
+        obs: jax.Array,
+        action: jax.Array,
+        next_obs: jax.Array,
+        params: MazeParams,
+    ) -> jax.Array:
         pos = obs.astype(jnp.int32)
         bumped = jnp.all(next_obs == obs) & in_grid(pos, params.size)[action]
         return belief.at[pos[1], pos[0], action].set(belief[pos[1], pos[0], action] | bumped)

@@ -1,0 +1,81 @@
+"""Writing one training command's results: ``episodes.csv`` and ``run.json``, atomically."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+import dtguided
+from dtguided.algos.train import TrainResult
+
+EPISODE_COLUMNS = ("seed", "episode", "return", "length", "weight", "end_step", "wall_time")
+
+
+def check_output_dir(path: Path) -> None:
+    """Raise ValueError (one line) unless ``path`` is, or can become, a writable folder."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"output folder {str(path)!r} is a file")
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not os.access(existing, os.W_OK):
+        raise ValueError(f"output folder {str(path)!r} is not writable")
+
+
+def versions() -> dict[str, str]:
+    return {
+        "dtguided": dtguided.__version__,
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _atomic_write(path: Path, write) -> None:
+    with tempfile.NamedTemporaryFile(
+        "w", dir=path.parent, prefix=f".{path.name}.", delete=False, newline=""
+    ) as handle:
+        write(handle)
+    os.replace(handle.name, path)
+
+
+def write_run(path: Path, seeds: Sequence[int], result: TrainResult, meta: dict[str, Any]) -> None:
+    """Episodes as CSV, config/costs/versions as JSON; each file appears whole or not at all."""
+    path.mkdir(parents=True, exist_ok=True)
+
+    def episodes(handle) -> None:
+        writer = csv.writer(handle)
+        writer.writerow(EPISODE_COLUMNS)
+        for run, seed in enumerate(seeds):
+            for episode in range(result.returns.shape[1]):
+                writer.writerow(
+                    (
+                        seed,
+                        episode,
+                        f"{result.returns[run, episode]:.6g}",
+                        result.lengths[run, episode],
+                        f"{result.weights[run, episode]:.6g}",
+                        result.end_steps[run, episode],
+                        f"{result.wall_times[run, episode]:.4f}",
+                    )
+                )
+
+    info = {
+        **meta,
+        "seeds": list(seeds),
+        "env_steps": result.env_steps.tolist(),
+        "compile_seconds": result.compile_seconds,
+        "train_seconds": result.train_seconds,
+        "versions": versions(),
+    }
+    _atomic_write(path / "episodes.csv", episodes)
+    _atomic_write(path / "run.json", lambda handle: json.dump(info, handle, indent=2))
