@@ -1,0 +1,28 @@
+"""Shared helpers: a breadth-first search over a maze's openings (the independent reference)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from dtguided.envs.maze import MOVES
+
+
+def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:
+    """Shortest action sequence from ``start`` to every reachable cell of ``openings[y, x, a]``."""
+    paths = {start: []}
+    queue = deque([start])
+    while queue:
+        x, y = queue.popleft()
+        for a, (dx, dy) in enumerate(MOVES):
+            if openings[y, x, a] and (x + dx, y + dy) not in paths:
+                paths[(x + dx, y + dy)] = [*paths[(x, y)], a]
+                queue.append((x + dx, y + dy))
+    return paths
+
+
+@pytest.fixture
+def shortest_paths():
+    return bfs

@@ -1,0 +1,116 @@
+"""The JAX environments against independent references: gymnasium's CartPole and a BFS."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtguided.envs import CartPole, Maze, generate_maze
+from dtguided.envs.maze import MOVES
+
+cartpole = CartPole()
+cartpole_step = jax.jit(cartpole.step)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_cartpole_matches_gymnasium_step_for_step(seed):
+    params = cartpole.default_params()
+    obs, state = cartpole.reset(jax.random.key(seed), params)
+    reference = gym.make("CartPole-v1").unwrapped
+    reference.gravity = 9.81
+    reference.reset(seed=seed)
+    reference.state = np.asarray(obs, dtype=np.float64)
+    actions = np.random.default_rng(seed).integers(0, 2, 200)
+    for t, action in enumerate(actions):
+        ref_obs, ref_reward, ref_terminated, _, _ = reference.step(int(action))
+        ts = cartpole_step(jax.random.key(0), state, jnp.int32(action), params)
+        np.testing.assert_allclose(ts.obs, ref_obs, rtol=1e-4, atol=1e-5)
+        assert float(ts.reward) == ref_reward
+        assert bool(ts.terminated) == ref_terminated
+        assert bool(ts.truncated) == (t + 1 == 100 and not ref_terminated)
+        if ts.terminated or ts.truncated:
+            break
+        state = ts.state
+    assert t < 100
+
+
+def test_cartpole_reset_is_uniform_in_bounds():
+    obs = jax.vmap(lambda k: cartpole.reset(k, cartpole.default_params())[0])(
+        jax.random.split(jax.random.key(0), 2000)
+    )
+    assert np.all(np.abs(obs) <= 0.05)
+    assert np.all(np.abs(np.asarray(obs).mean(axis=0)) < 0.005)
+
+
+def _reachable(openings):
+    from conftest import bfs
+
+    return bfs(openings)
+
+
+@pytest.mark.parametrize("size", [2, 3, 5, 8, 12])
+def test_generated_mazes_are_perfect(size):
+    for seed in range(10):
+        openings = generate_maze(size, seed)
+        assert openings.sum() == 2 * (size * size - 1)  # each opening seen from both sides
+        assert len(_reachable(openings)) == size * size
+        for y in range(size):
+            for x in range(size):
+                for a, (dx, dy) in enumerate(MOVES):
+                    if openings[y, x, a]:
+                        assert 0 <= x + dx < size and 0 <= y + dy < size
+
+
+def test_mazes_are_functions_of_their_seed():
+    np.testing.assert_array_equal(generate_maze(6, 3), generate_maze(6, 3))
+    distinct = {generate_maze(6, seed).tobytes() for seed in range(10)}
+    assert len(distinct) == 10
+
+
+def test_maze_size_out_of_range_is_refused():
+    with pytest.raises(ValueError, match="maze size must be in 2"):
+        generate_maze(1, 0)
+
+
+def _run_maze(env, params, actions):
+    _, state = env.reset(jax.random.key(0), params)
+    steps = []
+    for action in actions:
+        ts = env.step(jax.random.key(0), state, jnp.int32(action), params)
+        steps.append(ts)
+        state = ts.state
+        if ts.terminated or ts.truncated:
+            break
+    return steps
+
+
+@pytest.mark.parametrize("size", [3, 5, 8])
+def test_maze_shortest_path_reward_and_termination(size, shortest_paths):
+    env = Maze(8)
+    params = env.params(size, seed=1)
+    path = shortest_paths(np.asarray(params.openings))[(size - 1, size - 1)]
+    steps = _run_maze(env, params, path)
+    assert len(steps) == len(path)
+    assert [bool(s.terminated) for s in steps] == [False] * (len(path) - 1) + [True]
+    expected = 1.0 - (len(path) - 1) * 0.1 / size**2
+    assert sum(float(s.reward) for s in steps) == pytest.approx(expected, abs=1e-5)
+
+
+def test_maze_bump_stays_in_place_and_cap_gives_minus_one():
+    size = 4
+    env = Maze(size)
+    params = env.params(size, seed=0)
+    steps = _run_maze(env, params, [0] * 1000)  # north from the top row: always a bump
+    assert all(np.array_equal(s.obs, [0, 0]) for s in steps)
+    assert len(steps) == 10 * size * size
+    assert bool(steps[-1].truncated) and not bool(steps[-1].terminated)
+    assert sum(float(s.reward) for s in steps) == pytest.approx(-1.0, abs=1e-5)
+
+
+def test_padding_does_not_change_the_maze(shortest_paths):
+    small, padded = Maze(5).params(5, 7), Maze(8).params(5, 7)
+    np.testing.assert_array_equal(padded.openings[:5, :5], small.openings)
+    assert not np.asarray(padded.openings)[5:].any() and not np.asarray(padded.openings)[:, 5:].any()

@@ -1,0 +1,139 @@
+"""Utilities, priors and schedules against hand-computed values."""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtguided.envs.maze import MazeParams
+from dtguided.guidance import (
+    EXIT_UTILITY,
+    LOG_FLOOR,
+    GuidanceSchedule,
+    Prior,
+    cartpole_utility,
+    check_utility,
+    constant,
+    exponential,
+    linear,
+    maze_utility,
+    per_call,
+    stateless,
+)
+from dtguided.guidance.dt_agent import dt_logits
+
+N, S, E, W = 0, 1, 2, 3
+
+
+def _corridor_maze() -> MazeParams:
+    """A perfect 3x3 maze whose path to the exit is (0,0) E (1,0) E (2,0) S (2,1) S (2,2)."""
+    openings = np.zeros((3, 3, 4), dtype=bool)
+    for (x, y), a, (nx, ny), b in [
+        ((0, 0), E, (1, 0), W), ((1, 0), E, (2, 0), W),
+        ((2, 0), S, (2, 1), N), ((2, 1), S, (2, 2), N),
+        ((0, 0), S, (0, 1), N), ((0, 1), E, (1, 1), W), ((0, 1), S, (0, 2), N),
+        ((0, 2), E, (1, 2), W),
+    ]:
+        openings[y, x, a] = openings[ny, nx, b] = True
+    return MazeParams(jnp.asarray(openings), jnp.int32(3))
+
+
+def test_cartpole_utility_is_paper_eq1():
+    u = cartpole_utility((), jnp.array([0.3, -1.0, 0.1, 2.0]), None)
+    np.testing.assert_allclose(u, [-0.1 / 0.209, 0.1 / 0.209], rtol=1e-6)
+
+
+def test_maze_utility_known_walls_euclidean():
+    params = _corridor_maze()
+    u = maze_utility()((), jnp.array([0, 0]), params)
+    np.testing.assert_allclose(u, [0, 1 / math.sqrt(5), 1 / math.sqrt(5), 0], rtol=1e-6)
+    u = maze_utility()((), jnp.array([2, 1]), params)  # south is the exit
+    np.testing.assert_allclose(u, [1 / 2, EXIT_UTILITY, 0, 0], rtol=1e-6)
+
+
+def test_maze_utility_manhattan_with_offset():
+    u = maze_utility("manhattan", 0.001)((), jnp.array([0, 0]), _corridor_maze())
+    np.testing.assert_allclose(u, [0, 1 / 3.001, 1 / 3.001, 0], rtol=1e-6)
+
+
+def test_learned_walls_start_unknown_and_are_learned_by_bumping():
+    params = _corridor_maze()
+    utility = maze_utility(walls="learned")
+    belief = utility.init(params)
+    at = jnp.array([1, 0])
+    # Off-grid is known; the wall south of (1, 0) is not yet.
+    np.testing.assert_allclose(
+        utility(belief, at, params), [0, 1 / math.sqrt(2), 1 / math.sqrt(4), 1 / math.sqrt(8)],
+        rtol=1e-6,
+    )
+    belief = utility.update(belief, at, jnp.int32(S), at, params)  # bumped: a wall
+    belief = utility.update(belief, at, jnp.int32(E), jnp.array([2, 0]), params)  # moved
+    u = utility(belief, at, params)
+    assert float(u[S]) == 0.0 and float(u[E]) > 0.0
+    assert int(belief.sum()) == 1
+
+
+def test_softmax_prior_is_closed_form():
+    u = jnp.array([0.2, -0.4, 1.0])
+    expected = np.exp(np.array(u) / 0.5) / np.exp(np.array(u) / 0.5).sum()
+    np.testing.assert_allclose(np.exp(Prior("softmax", 0.5).log_prob(u)), expected, rtol=1e-6)
+
+
+def test_priors_floor_log_zero():
+    log_p = Prior("softmax", 0.5).log_prob(jnp.array([0.0, -100.0]))
+    assert float(log_p[1]) == pytest.approx(LOG_FLOOR)
+    log_p = Prior("linear").log_prob(jnp.array([2.0, 0.0]))
+    assert float(log_p[1]) == pytest.approx(LOG_FLOOR) and float(log_p[0]) == 0.0
+
+
+def test_linear_prior_normalises_and_falls_back_to_uniform():
+    np.testing.assert_allclose(np.exp(Prior("linear").log_prob(jnp.array([1.0, 3.0]))),
+                               [0.25, 0.75], rtol=1e-6)
+    np.testing.assert_allclose(np.exp(Prior("linear").log_prob(jnp.zeros(4))), [0.25] * 4)
+    np.testing.assert_allclose(np.exp(Prior("softmax").log_prob(jnp.zeros(4))), [0.25] * 4)
+
+
+def test_bad_prior_arguments():
+    with pytest.raises(ValueError, match="temperature must be > 0"):
+        Prior("softmax", 0.0)
+    with pytest.raises(ValueError, match="unknown prior"):
+        Prior("cubic")
+
+
+@pytest.mark.parametrize(
+    ("schedule", "steps", "minibatches", "expected"),
+    [
+        (linear(100), 0, 0, 1.0), (linear(100), 50, 0, 0.5), (linear(100), 100, 0, 0.0),
+        (linear(100), 500, 0, 0.0), (exponential(100), 100, 0, 0.5),
+        (exponential(100), 300, 0, 0.125), (constant(0.3), 12345, 0, 0.3),
+        (per_call(1e-4), 2048, 320, 1 - 1e-4 * 2368), (per_call(1e-4), 9000, 1280, 0.0),
+    ],
+)
+def test_schedules(schedule, steps, minibatches, expected):
+    w = schedule.weight(jnp.int32(steps), jnp.int32(minibatches))
+    assert float(w) == pytest.approx(expected, abs=1e-6)
+
+
+def test_bad_schedule_arguments():
+    with pytest.raises(ValueError, match="length must be > 0"):
+        GuidanceSchedule("linear", steps=0)
+    with pytest.raises(ValueError, match="unknown schedule"):
+        GuidanceSchedule("cosine")
+
+
+def test_dt_argmax_breaks_ties_uniformly():
+    logits = dt_logits(jnp.array([1.0, 0.2, 1.0]), jnp.zeros(3), "argmax")
+    assert list(np.isfinite(logits)) == [True, False, True]
+    assert float(logits[0]) == float(logits[2])
+
+
+def test_check_utility_names_the_bad_utility():
+    wrong = stateless(lambda obs, params: jnp.zeros(3), "three-actions")
+    with pytest.raises(ValueError, match="'three-actions' returned shape \\(3,\\)"):
+        check_utility(wrong, jnp.zeros(4), None, 2)
+    nan = stateless(lambda obs, params: jnp.full(2, jnp.nan), "nan-utility")
+    with pytest.raises(ValueError, match="'nan-utility' returned non-finite"):
+        check_utility(nan, jnp.zeros(4), None, 2)
