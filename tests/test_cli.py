@@ -46,19 +46,52 @@ def test_output_folder_that_is_a_file(capsys, tmp_path):
 
 
 def test_help_explains_every_option():
-    result = subprocess.run([sys.executable, "-m", "dtguided.cli", "train", "--help"],
-                            capture_output=True, text=True, check=True)
-    for option in ("--env", "--maze-size", "--agent", "--seeds", "--episodes", "--out",
-                   "--temperature", "--prior", "--schedule", "--decay-steps", "--dt-action"):
+    result = subprocess.run(
+        [sys.executable, "-m", "dtguided.cli", "train", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    for option in (
+        "--env",
+        "--maze-size",
+        "--agent",
+        "--seeds",
+        "--episodes",
+        "--out",
+        "--temperature",
+        "--prior",
+        "--schedule",
+        "--decay-steps",
+        "--dt-action",
+    ):
         assert option in result.stdout
 
 
 def test_train_writes_episodes_and_run(tmp_path):
     out = tmp_path / "run"
     result = subprocess.run(
-        [sys.executable, "-m", "dtguided.cli", "train", "--env", "maze", "--maze-size", "3",
-         "--agent", "dt-ppo", "--seeds", "2", "--episodes", "5", "--out", str(out)],
-        capture_output=True, text=True, check=True,
+        [
+            sys.executable,
+            "-m",
+            "dtguided.cli",
+            "train",
+            "--env",
+            "maze",
+            "--maze-size",
+            "3",
+            "--agent",
+            "dt-ppo",
+            "--seeds",
+            "2",
+            "--episodes",
+            "5",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert "first 5 episodes" in result.stdout
     rows = list(csv.DictReader((out / "episodes.csv").open()))

@@ -113,4 +113,6 @@ def test_maze_bump_stays_in_place_and_cap_gives_minus_one():
 def test_padding_does_not_change_the_maze(shortest_paths):
     small, padded = Maze(5).params(5, 7), Maze(8).params(5, 7)
     np.testing.assert_array_equal(padded.openings[:5, :5], small.openings)
-    assert not np.asarray(padded.openings)[5:].any() and not np.asarray(padded.openings)[:, 5:].any()
+    assert (
+        not np.asarray(padded.openings)[5:].any() and not np.asarray(padded.openings)[:, 5:].any()
+    )

@@ -32,9 +32,13 @@ def _corridor_maze() -> MazeParams:
     """A perfect 3x3 maze whose path to the exit is (0,0) E (1,0) E (2,0) S (2,1) S (2,2)."""
     openings = np.zeros((3, 3, 4), dtype=bool)
     for (x, y), a, (nx, ny), b in [
-        ((0, 0), E, (1, 0), W), ((1, 0), E, (2, 0), W),
-        ((2, 0), S, (2, 1), N), ((2, 1), S, (2, 2), N),
-        ((0, 0), S, (0, 1), N), ((0, 1), E, (1, 1), W), ((0, 1), S, (0, 2), N),
+        ((0, 0), E, (1, 0), W),
+        ((1, 0), E, (2, 0), W),
+        ((2, 0), S, (2, 1), N),
+        ((2, 1), S, (2, 2), N),
+        ((0, 0), S, (0, 1), N),
+        ((0, 1), E, (1, 1), W),
+        ((0, 1), S, (0, 2), N),
         ((0, 2), E, (1, 2), W),
     ]:
         openings[y, x, a] = openings[ny, nx, b] = True
@@ -66,7 +70,8 @@ def test_learned_walls_start_unknown_and_are_learned_by_bumping():
     at = jnp.array([1, 0])
     # Off-grid is known; the wall south of (1, 0) is not yet.
     np.testing.assert_allclose(
-        utility(belief, at, params), [0, 1 / math.sqrt(2), 1 / math.sqrt(4), 1 / math.sqrt(8)],
+        utility(belief, at, params),
+        [0, 1 / math.sqrt(2), 1 / math.sqrt(4), 1 / math.sqrt(8)],
         rtol=1e-6,
     )
     belief = utility.update(belief, at, jnp.int32(S), at, params)  # bumped: a wall
@@ -90,8 +95,9 @@ def test_priors_floor_log_zero():
 
 
 def test_linear_prior_normalises_and_falls_back_to_uniform():
-    np.testing.assert_allclose(np.exp(Prior("linear").log_prob(jnp.array([1.0, 3.0]))),
-                               [0.25, 0.75], rtol=1e-6)
+    np.testing.assert_allclose(
+        np.exp(Prior("linear").log_prob(jnp.array([1.0, 3.0]))), [0.25, 0.75], rtol=1e-6
+    )
     np.testing.assert_allclose(np.exp(Prior("linear").log_prob(jnp.zeros(4))), [0.25] * 4)
     np.testing.assert_allclose(np.exp(Prior("softmax").log_prob(jnp.zeros(4))), [0.25] * 4)
 
@@ -106,10 +112,15 @@ def test_bad_prior_arguments():
 @pytest.mark.parametrize(
     ("schedule", "steps", "minibatches", "expected"),
     [
-        (linear(100), 0, 0, 1.0), (linear(100), 50, 0, 0.5), (linear(100), 100, 0, 0.0),
-        (linear(100), 500, 0, 0.0), (exponential(100), 100, 0, 0.5),
-        (exponential(100), 300, 0, 0.125), (constant(0.3), 12345, 0, 0.3),
-        (per_call(1e-4), 2048, 320, 1 - 1e-4 * 2368), (per_call(1e-4), 9000, 1280, 0.0),
+        (linear(100), 0, 0, 1.0),
+        (linear(100), 50, 0, 0.5),
+        (linear(100), 100, 0, 0.0),
+        (linear(100), 500, 0, 0.0),
+        (exponential(100), 100, 0, 0.5),
+        (exponential(100), 300, 0, 0.125),
+        (constant(0.3), 12345, 0, 0.3),
+        (per_call(1e-4), 2048, 320, 1 - 1e-4 * 2368),
+        (per_call(1e-4), 9000, 1280, 0.0),
     ],
 )
 def test_schedules(schedule, steps, minibatches, expected):

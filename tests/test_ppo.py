@@ -31,8 +31,14 @@ def _reference_gae(rewards, values, dones, last_value, gamma, lam):
 def test_gae_small_case_by_hand():
     # Two steps, the episode ends after the second: A1 = 1 - 0.5 = 0.5;
     # A0 = (1 + 0.9 * 0.5 - 0.5) + 0.9 * 0.8 * 0.5 = 0.95 + 0.36 = 1.31.
-    adv, ret = gae(jnp.array([1.0, 1.0]), jnp.array([0.5, 0.5]), jnp.array([False, True]),
-                   jnp.float32(7.0), 0.9, 0.8)
+    adv, ret = gae(
+        jnp.array([1.0, 1.0]),
+        jnp.array([0.5, 0.5]),
+        jnp.array([False, True]),
+        jnp.float32(7.0),
+        0.9,
+        0.8,
+    )
     np.testing.assert_allclose(adv, [1.31, 0.5], rtol=1e-6)
     np.testing.assert_allclose(ret, [1.81, 1.0], rtol=1e-6)
 
@@ -41,8 +47,14 @@ def test_gae_matches_reference_loop():
     rng = np.random.default_rng(0)
     rewards, values = rng.normal(size=50), rng.normal(size=50)
     dones = rng.random(50) < 0.1
-    adv, ret = gae(jnp.asarray(rewards, jnp.float32), jnp.asarray(values, jnp.float32),
-                   jnp.asarray(dones), jnp.float32(0.3), 0.99, 0.95)
+    adv, ret = gae(
+        jnp.asarray(rewards, jnp.float32),
+        jnp.asarray(values, jnp.float32),
+        jnp.asarray(dones),
+        jnp.float32(0.3),
+        0.99,
+        0.95,
+    )
     ref_adv, ref_ret = _reference_gae(rewards, values, dones, 0.3, 0.99, 0.95)
     np.testing.assert_allclose(adv, ref_adv, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(ret, ref_ret, rtol=1e-4, atol=1e-5)
@@ -97,8 +109,15 @@ def test_ppo_loss_clips_the_ratio_by_hand():
     action = jnp.array([0, 1])
     taken = log_p[jnp.arange(2), action]
     # old log-probs make the ratios 1.5 and 0.5; positive advantages (not normalised).
-    batch = Batch(obs, action, taken - jnp.log(jnp.array([1.5, 0.5])), jnp.array([1.0, 2.0]),
-                  jnp.zeros(2), jnp.zeros((2, 2)), jnp.ones(2))
+    batch = Batch(
+        obs,
+        action,
+        taken - jnp.log(jnp.array([1.5, 0.5])),
+        jnp.array([1.0, 2.0]),
+        jnp.zeros(2),
+        jnp.zeros((2, 2)),
+        jnp.ones(2),
+    )
     config = PPOConfig(normalize_advantage=False, vf_coef=0.0)
     loss, aux = ppo_loss(params, batch, config)
     # min(1.5, 1.2) * 1 and min(0.5, 0.8) * 2: -(1.2 + 1.0) / 2

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from dtguided.algos.agents import AGENTS
+from dtguided.experiments.presets import PRESETS
 from dtguided.experiments.problems import ENVS
 
 
@@ -81,36 +82,36 @@ def build_parser() -> argparse.ArgumentParser:
         help="training episodes per run (default 500, as in the paper)",
     )
     train.add_argument(
-        "--temperature",
-        type=_temperature,
-        default=0.5,
-        metavar="T",
-        help="p_DT = softmax(U/T) (default 0.5)",
+        "--preset",
+        choices=PRESETS,
+        default="paper",
+        help="paper (default): the paper's text; original-code: what the authors' code did "
+        "(docs/presets.md)",
+    )
+    train.add_argument(
+        "--temperature", type=_temperature, metavar="T", help="p_DT = softmax(U/T) (preset: 0.5)"
     )
     train.add_argument(
         "--prior",
         choices=("softmax", "linear"),
-        default="softmax",
-        help="utility-to-probability rule (default softmax)",
+        help="utility-to-probability rule (preset: softmax; original-code maze: linear)",
     )
     train.add_argument(
         "--schedule",
         choices=("linear", "exponential", "constant", "per-call"),
-        default="linear",
-        help="guidance weight schedule (default linear)",
+        help="guidance weight schedule (preset: linear; original-code: per-call)",
     )
     train.add_argument(
         "--decay-steps",
         type=_positive_int,
-        default=10_000,
         metavar="STEPS",
         help="linear: steps to reach w=0; exponential: half-life (default 10000)",
     )
     train.add_argument(
         "--dt-action",
         choices=("sample", "argmax"),
-        default="sample",
-        help="how the DT agent alone picks actions (default sample)",
+        help="how the DT agent alone picks actions (preset: sample; original-code cart pole: "
+        "argmax)",
     )
     train.add_argument(
         "--out",
@@ -124,26 +125,30 @@ def build_parser() -> argparse.ArgumentParser:
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from tqdm import tqdm
 
-    from dtguided.algos.agents import AgentConfig
-    from dtguided.algos.train import train
     from dtguided.analysis.statistics import bootstrap_mean, phase_means
     from dtguided.experiments.output import check_output_dir, write_run
+    from dtguided.experiments.presets import make_agent
     from dtguided.experiments.problems import make_problem
+    from dtguided.experiments.runner import check_combination, run_cell
     from dtguided.guidance.priors import Prior
     from dtguided.guidance.schedules import GuidanceSchedule
 
-    if args.out is not None:
-        try:
-            check_output_dir(args.out)
-        except ValueError as error:
-            parser.error(str(error))
     problem = make_problem(args.env, args.maze_size)
-    agent = AgentConfig(
-        args.agent,
-        utility=problem.utility,
-        prior=Prior(args.prior, args.temperature),
-        schedule=GuidanceSchedule(args.schedule, steps=args.decay_steps),
-        dt_action=args.dt_action,
+    try:
+        check_combination(args.agent, problem)
+        if args.out is not None:
+            check_output_dir(args.out)
+    except ValueError as error:
+        parser.error(str(error))
+    agent = make_agent(args.agent, problem, args.preset)
+    prior = Prior(args.prior or agent.prior.kind, args.temperature or agent.prior.temperature)
+    schedule = agent.schedule
+    if args.schedule is not None or args.decay_steps is not None:
+        schedule = GuidanceSchedule(
+            args.schedule or schedule.kind, steps=args.decay_steps or schedule.steps
+        )
+    agent = replace(
+        agent, prior=prior, schedule=schedule, dt_action=args.dt_action or agent.dt_action
     )
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     print(
@@ -156,9 +161,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
-        result = train(
-            problem.env, agent, seeds, problem.params_for(seeds), args.episodes, progress
-        )
+        cell = run_cell(problem, agent, seeds, args.episodes, progress)
+    result = cell.result
     first, last = phase_means(result.returns)
     window = min(50, args.episodes)
     steps = int(result.env_steps.sum())
@@ -174,12 +178,16 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             "env": args.env,
             "maze_size": problem.maze_size,
             "agent": args.agent,
+            "preset": args.preset,
+            "pretrain_steps": cell.pretrain_steps.tolist(),
+            **cell.notes,
             "episodes": args.episodes,
             "prior": asdict(agent.prior),
             "schedule": asdict(agent.schedule),
             "dt_action": agent.dt_action,
             "ppo": asdict(agent.ppo),
-            "utility": problem.utility.name,
+            "fper": asdict(agent.fper),
+            "utility": agent.utility.name if agent.utility else None,
         }
         write_run(args.out, seeds, result, meta)
         print(f"  wrote {args.out / 'episodes.csv'} and {args.out / 'run.json'}")

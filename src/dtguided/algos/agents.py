@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dtguided.algos.fper import FPERConfig
 from dtguided.algos.ppo import PPOConfig
 from dtguided.guidance.dt_agent import DTAction
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import GuidanceSchedule
 from dtguided.guidance.utilities import Utility
 
-AGENTS = ("dt", "ppo", "dt-ppo")
+AGENTS = ("dt", "ppo", "tl-ppo", "se-ppo", "il-ppo", "dt-ppo")
 
 
 @dataclass(frozen=True)
@@ -19,6 +20,9 @@ class AgentConfig:
 
     ``dt``: the DT agent alone (acts from p_DT, never updates a network).
     ``ppo``: plain PPO (guidance weight 0).
+    ``tl-ppo``: PPO (the transfer from a 3x3 maze happens before, see ``algos.transfer``).
+    ``se-ppo``: PPO whose update replays with FPER (``fper``; the paper doubles the epochs).
+    ``il-ppo``: PPO (behaviour cloning happens before, see ``algos.imitation``).
     ``dt-ppo``: DT-guided PPO, logits = actor logits + w * log p_DT.
     """
 
@@ -28,6 +32,7 @@ class AgentConfig:
     schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
     dt_action: DTAction = "sample"
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    fper: FPERConfig = field(default_factory=FPERConfig)
 
     def __post_init__(self) -> None:
         if self.kind not in AGENTS:

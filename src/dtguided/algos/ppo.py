@@ -128,7 +128,12 @@ def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array
     entropy = -jnp.mean(jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1))
     loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
     td_error = batch.returns - value
-    return loss, {"policy_loss": policy_loss, "value_loss": value_loss, "td_error": td_error}
+    return loss, {
+        "loss": loss,
+        "policy_loss": policy_loss,
+        "value_loss": value_loss,
+        "td_error": td_error,
+    }
 
 
 def rollout_batch(rollout: Transition, last_value: jax.Array, config: PPOConfig) -> Batch:

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dtguided.algos.agents import AgentConfig
+from dtguided.algos.fper import fper_update
 from dtguided.algos.networks import actor_logits, critic_value, init_actor_critic
 from dtguided.algos.ppo import LearnerState, Transition, make_optimizer, rollout_batch, update
 from dtguided.envs.base import Env
@@ -156,22 +157,30 @@ def env_step(
 
 
 def iteration(state: RunState, env_params: Any, env: Env, agent: AgentConfig) -> RunState:
-    """Collect one rollout of ``n_steps``; then one PPO update if the agent learns."""
+    """Collect one rollout of ``n_steps``; then one PPO update if the agent learns.
+
+    A run that has completed its episodes is frozen (its state passes through unchanged), so
+    its final weights do not depend on how long the other runs of the batch take.
+    """
 
     def step(state, _):
         return env_step(state, env, env_params, agent)
 
-    state, rollout = jax.lax.scan(step, state, length=agent.ppo.n_steps)
-    if not agent.learns:
-        return state
-    key, update_key = jax.random.split(state.key)
-    batch = rollout_batch(rollout, critic_value(state.learner.params, state.obs), agent.ppo)
-    learner = update(state.learner, batch, update_key, agent.ppo)
-    return state._replace(
-        learner=learner,
-        key=key,
-        minibatches=state.minibatches + agent.ppo.minibatches_per_update,
-    )
+    active = state.log.count < state.log.returns.shape[0]
+    new, rollout = jax.lax.scan(step, state, length=agent.ppo.n_steps)
+    if agent.learns:
+        key, update_key = jax.random.split(new.key)
+        batch = rollout_batch(rollout, critic_value(new.learner.params, new.obs), agent.ppo)
+        if agent.kind == "se-ppo":
+            learner = fper_update(new.learner, batch, update_key, agent.ppo, agent.fper)
+        else:
+            learner = update(new.learner, batch, update_key, agent.ppo)
+        new = new._replace(
+            learner=learner,
+            key=key,
+            minibatches=new.minibatches + agent.ppo.minibatches_per_update,
+        )
+    return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, state)
 
 
 @dataclass
@@ -187,6 +196,7 @@ class TrainResult:
     compile_seconds: float
     train_seconds: float
     iterations: int
+    learners: LearnerState  # each run's final weights and optimiser state, stacked over runs
 
 
 def stack_runs(runs: Sequence[Any]) -> Any:
@@ -208,11 +218,13 @@ def train(
     env_params: Sequence[Any],
     episodes: int,
     progress: Callable[[int, int], None] | None = None,
+    initial: LearnerState | None = None,
 ) -> TrainResult:
     """Train one run per seed until each has completed ``episodes`` episodes.
 
     ``env_params[i]`` configures run i (e.g. its maze); ``progress(done, total)`` is called
-    between iterations with the episodes completed by the slowest run.
+    between iterations with the episodes completed by the slowest run. ``initial`` (stacked
+    over runs) starts each run from given weights and optimiser state instead of a fresh init.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -224,6 +236,8 @@ def train(
     params = stack_runs(env_params)
     runs = zip(seeds, env_params, strict=True)
     state = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
+    if initial is not None:
+        state = state._replace(learner=initial)
     compiled, compile_seconds = compile_iteration(env, agent, state, params)
     start = time.perf_counter()
     wall_times = np.zeros((len(seeds), episodes))
@@ -250,4 +264,5 @@ def train(
         compile_seconds=compile_seconds,
         train_seconds=time.perf_counter() - start,
         iterations=iterations,
+        learners=state.learner,
     )
