@@ -237,7 +237,7 @@ def train(
     runs = zip(seeds, env_params, strict=True)
     state = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
     if initial is not None:
-        state = state._replace(learner=initial)
+        state = state._replace(learner=jax.tree.map(jnp.copy, initial))  # ours to donate
     compiled, compile_seconds = compile_iteration(env, agent, state, params)
     start = time.perf_counter()
     wall_times = np.zeros((len(seeds), episodes))

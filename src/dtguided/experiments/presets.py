@@ -26,24 +26,26 @@ def make_agent(kind: str, problem: Problem, preset: str = "paper") -> AgentConfi
         raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
     maze = problem.maze_size is not None
     original = preset == "original-code"
-    utility = problem.utility
+    guided = kind in ("dt", "dt-ppo")
+    utility = problem.utility if guided else None
     prior = Prior("softmax", 0.5)
     schedule: GuidanceSchedule = linear(10_000)
     dt_action = "sample"
-    ppo = PPOConfig()
+    ppo = PPOConfig(n_epochs=SE_EPOCHS) if kind == "se-ppo" else PPOConfig()
     fper = FPERConfig()
     if original:
-        ppo = replace(ppo, bootstrap_truncation=False)
-        schedule = per_call(1e-4)
-        fper = FPERConfig(priority="loss", importance_weights=False)
-        if maze:
+        if kind != "dt":
+            ppo = replace(ppo, bootstrap_truncation=False)
+        if kind == "dt-ppo":
+            schedule = per_call(1e-4)
+        if kind == "se-ppo":
+            fper = FPERConfig(priority="loss", importance_weights=False)
+        if maze and guided:
             utility = maze_utility("manhattan", 0.001, walls="learned")
-            if kind == "dt-ppo":
-                prior = Prior("linear")
-        elif kind == "dt":
+        if maze and kind == "dt-ppo":
+            prior = Prior("linear")
+        if not maze and kind == "dt":
             dt_action = "argmax"  # a min-max normalised utility over two actions
-    if kind == "se-ppo":
-        ppo = replace(ppo, n_epochs=SE_EPOCHS)
     return AgentConfig(
         kind,
         utility=utility,
