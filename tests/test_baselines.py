@@ -73,7 +73,7 @@ def test_se_ppo_trains_with_prioritized_replay():
 def test_tl_ppo_pretrains_on_3x3_and_continues_from_those_weights():
     env = Maze(6)
     agent = make_agent("tl-ppo", make_problem("maze", 6))
-    transfer = train_transfer(env, agent, SEEDS, [6] * len(SEEDS), 3)
+    transfer = train_transfer(env, agent, SEEDS, [env.params(6, s) for s in SEEDS], 3)
     reached = transfer.pretrain.returns[:, -20:] > 0
     assert reached.mean() > 0.5, reached.mean()
     # Re-running the target phase from the pretrained learners alone gives the same numbers.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 
 from dtguided.algos.agents import AGENTS
@@ -161,7 +161,9 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
-        cell = run_cell(problem, agent, seeds, args.episodes, progress)
+        cell = run_cell(
+            problem.env, agent, seeds, problem.params_for(seeds), args.episodes, progress
+        )
     result = cell.result
     first, last = phase_means(result.returns)
     window = min(50, args.episodes)
@@ -179,15 +181,10 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             "maze_size": problem.maze_size,
             "agent": args.agent,
             "preset": args.preset,
+            "episodes": args.episodes,
+            "config": agent.describe(),
             "pretrain_steps": cell.pretrain_steps.tolist(),
             **cell.notes,
-            "episodes": args.episodes,
-            "prior": asdict(agent.prior),
-            "schedule": asdict(agent.schedule),
-            "dt_action": agent.dt_action,
-            "ppo": asdict(agent.ppo),
-            "fper": asdict(agent.fper),
-            "utility": agent.utility.name if agent.utility else None,
         }
         write_run(args.out, seeds, result, meta)
         print(f"  wrote {args.out / 'episodes.csv'} and {args.out / 'run.json'}")

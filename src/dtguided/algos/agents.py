@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 from dtguided.algos.fper import FPERConfig
 from dtguided.algos.ppo import PPOConfig
@@ -43,6 +43,18 @@ class AgentConfig:
             )
         if self.uses_utility and self.utility is None:
             raise ValueError(f"agent {self.kind!r} needs a utility")
+
+    def describe(self) -> dict:
+        """The configuration as plain JSON-able data (the utility by its name)."""
+        return {
+            "kind": self.kind,
+            "utility": self.utility.name if self.utility else None,
+            "prior": asdict(self.prior),
+            "schedule": asdict(self.schedule),
+            "dt_action": self.dt_action,
+            "ppo": asdict(self.ppo),
+            "fper": asdict(self.fper),
+        }
 
     @property
     def learns(self) -> bool:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import jax
@@ -197,6 +197,20 @@ class TrainResult:
     train_seconds: float
     iterations: int
     learners: LearnerState  # each run's final weights and optimiser state, stacked over runs
+
+    def take(self, runs: Sequence[int]) -> TrainResult:
+        """The records of some runs only (costs are the whole batch's)."""
+        index = np.asarray(runs)
+        return replace(
+            self,
+            returns=self.returns[index],
+            lengths=self.lengths[index],
+            weights=self.weights[index],
+            end_steps=self.end_steps[index],
+            wall_times=self.wall_times[index],
+            env_steps=self.env_steps[index],
+            learners=jax.tree.map(lambda x: x[index], self.learners),
+        )
 
 
 def stack_runs(runs: Sequence[Any]) -> Any:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from dtguided.algos.agents import AgentConfig
 from dtguided.algos.train import TrainResult, train
-from dtguided.envs.maze import Maze
+from dtguided.envs.maze import Maze, MazeParams
 
 PRETRAIN_SIZE = 3
 PRETRAIN_EPISODES = 100
@@ -23,7 +23,7 @@ def train_transfer(
     env: Maze,
     agent: AgentConfig,
     seeds: Sequence[int],
-    target_sizes: Sequence[int],
+    target_params: Sequence[MazeParams],
     episodes: int,
     pretrain_episodes: int = PRETRAIN_EPISODES,
     progress: Callable[[int, int], None] | None = None,
@@ -35,6 +35,5 @@ def train_transfer(
     pretrain = train(
         env, agent, seeds, [env.params(PRETRAIN_SIZE, s) for s in seeds], pretrain_episodes
     )
-    target_params = [env.params(m, s) for m, s in zip(target_sizes, seeds, strict=True)]
     target = train(env, agent, seeds, target_params, episodes, progress, initial=pretrain.learners)
     return TransferResult(target, pretrain)

@@ -1,9 +1,10 @@
-"""One cell of an experiment: an agent on a problem over many seeds, whatever its recipe."""
+"""One batch of runs of an agent, whatever its recipe (plain, transferred or imitating)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -11,9 +12,8 @@ from dtguided.algos.agents import AgentConfig
 from dtguided.algos.imitation import train_imitation
 from dtguided.algos.train import TrainResult, train
 from dtguided.algos.transfer import PRETRAIN_SIZE, train_transfer
+from dtguided.envs.base import Env
 from dtguided.experiments.problems import Problem
-
-MAZE_ONLY = ("tl-ppo",)
 
 
 @dataclass
@@ -25,41 +25,35 @@ class CellResult:
 
 
 def check_combination(agent_kind: str, problem: Problem) -> None:
-    if agent_kind in MAZE_ONLY and (problem.maze_size or 0) < PRETRAIN_SIZE:
+    """Refuse (ValueError) an agent that cannot run on this problem."""
+    if agent_kind == "tl-ppo" and (problem.maze_size or 0) < PRETRAIN_SIZE:
         raise ValueError(
-            f"{agent_kind} transfers from a {PRETRAIN_SIZE}x{PRETRAIN_SIZE} maze; "
+            f"tl-ppo transfers from a {PRETRAIN_SIZE}x{PRETRAIN_SIZE} maze; "
             f"it needs --env maze with --maze-size >= {PRETRAIN_SIZE}"
         )
 
 
 def run_cell(
-    problem: Problem,
+    env: Env,
     agent: AgentConfig,
     seeds: Sequence[int],
+    env_params: Sequence[Any],
     episodes: int,
     progress: Callable[[int, int], None] | None = None,
 ) -> CellResult:
-    check_combination(agent.kind, problem)
-    params = problem.params_for(seeds)
+    """Train ``agent`` once per (seed, env params) pair, all in one vmapped program."""
     if agent.kind == "tl-ppo":
-        transfer = train_transfer(
-            problem.env,
-            agent,
-            seeds,
-            [problem.maze_size] * len(seeds),
-            episodes,
-            progress=progress,
-        )
+        transfer = train_transfer(env, agent, seeds, env_params, episodes, progress=progress)
         pre = transfer.pretrain
         return CellResult(
             transfer.target, pre.end_steps[:, -1], pre.compile_seconds + pre.train_seconds
         )
     if agent.kind == "il-ppo":
-        imitation = train_imitation(problem.env, agent, seeds, params, episodes, progress)
+        imitation = train_imitation(env, agent, seeds, env_params, episodes, progress)
         return CellResult(
             imitation.target,
             imitation.demo_steps,
             notes={"agreement": imitation.agreement.tolist()},
         )
-    result = train(problem.env, agent, seeds, params, episodes, progress)
+    result = train(env, agent, seeds, env_params, episodes, progress)
     return CellResult(result, np.zeros(len(seeds), dtype=np.int64))

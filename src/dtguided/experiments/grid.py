@@ -1,0 +1,172 @@
+"""The paper's experiment grid, run cell by cell into the results store, resumable.
+
+A *cell* is one agent on one problem (cart pole, or one maze size) under one preset, over all
+seeds. A *job* runs every pending cell of one agent family together: all maze sizes of an agent
+train in one compiled program, so compile time is paid once per family. Each cell is written to
+the store in its own transaction when its job completes; rerunning the same grid skips the
+cells already stored.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+from dtguided.experiments.output import versions
+from dtguided.experiments.presets import PRESETS, make_agent
+from dtguided.experiments.problems import make_problem
+from dtguided.experiments.runner import run_cell
+from dtguided.experiments.store import CellKey, Store
+
+CARTPOLE_AGENTS = ("dt", "ppo", "se-ppo", "il-ppo", "dt-ppo")
+MAZE_AGENTS = ("dt", "ppo", "tl-ppo", "se-ppo", "dt-ppo")
+PAPER_SIZES = (3, 4, 5, 6, 7, 8)
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Which cells to run: seeds, episodes, maze sizes, agents and presets."""
+
+    seeds: tuple[int, ...] = tuple(range(100))
+    episodes: int = 500
+    sizes: tuple[int, ...] = PAPER_SIZES
+    agents: tuple[str, ...] = tuple(dict.fromkeys(CARTPOLE_AGENTS + MAZE_AGENTS))
+    presets: tuple[str, ...] = ("paper",)
+    cartpole: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.seeds:
+            raise ValueError("the grid needs at least one seed")
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        for preset in self.presets:
+            if preset not in PRESETS:
+                raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+        known = set(CARTPOLE_AGENTS + MAZE_AGENTS)
+        for agent in self.agents:
+            if agent not in known:
+                raise ValueError(f"unknown agent {agent!r}; expected some of {', '.join(known)}")
+        for size in self.sizes:
+            if not 3 <= size <= 16:
+                raise ValueError(f"grid maze sizes must be in 3..16, got {size}")
+
+
+SCALES = {
+    "quick": GridSpec(seeds=tuple(range(4)), episodes=100, sizes=(3, 5)),
+    "full": GridSpec(),
+}
+
+
+@dataclass(frozen=True)
+class Job:
+    env: str
+    agent: str
+    preset: str
+    sizes: tuple[int | None, ...] = field(default=(None,))
+
+
+def jobs(spec: GridSpec) -> Iterator[Job]:
+    for preset in spec.presets:
+        if spec.cartpole:
+            for agent in CARTPOLE_AGENTS:
+                if agent in spec.agents:
+                    yield Job("cartpole", agent, preset)
+        if spec.sizes:
+            for agent in MAZE_AGENTS:
+                if agent in spec.agents:
+                    yield Job("maze", agent, preset, tuple(spec.sizes))
+
+
+def _setup(job: Job, spec: GridSpec, size: int | None):
+    problem = make_problem(job.env, size or 3, max_size=max(spec.sizes, default=3))
+    agent = make_agent(job.agent, problem, job.preset)
+    return problem, agent
+
+
+def cell_key(job: Job, spec: GridSpec, size: int | None) -> CellKey:
+    _, agent = _setup(job, spec, size)
+    config = json.dumps(agent.describe(), sort_keys=True)
+    return CellKey(job.env, size, job.agent, job.preset, spec.seeds, spec.episodes, config)
+
+
+def count_cells(spec: GridSpec) -> int:
+    return sum(len(job.sizes) for job in jobs(spec))
+
+
+def run_grid(
+    spec: GridSpec,
+    store: Store,
+    on_cell: Callable[[CellKey, bool], None] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> None:
+    """Run every cell of ``spec`` not yet in ``store``.
+
+    ``on_cell(key, ran)`` is called once per cell (``ran`` False when it was already stored);
+    ``progress(job_name, episodes_done, episodes)`` reports the job in flight.
+    """
+    for job in jobs(spec):
+        keys = {size: cell_key(job, spec, size) for size in job.sizes}
+        pending = [size for size in job.sizes if not store.has_cell(keys[size])]
+        for size in job.sizes:
+            if size not in pending and on_cell is not None:
+                on_cell(keys[size], False)
+        if not pending:
+            continue
+        problem, agent = _setup(job, spec, pending[0])
+        seeds = [seed for _ in pending for seed in spec.seeds]
+        params = [
+            problem.env.params(size, seed) if size else problem.params(seed)
+            for size in pending
+            for seed in spec.seeds
+        ]
+        name = f"{job.agent} on {job.env} ({job.preset})"
+        report = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
+        start = time.perf_counter()
+        cell = run_cell(problem.env, agent, seeds, params, spec.episodes, report)
+        wall = time.perf_counter() - start
+        total_steps = max(int(cell.result.env_steps.sum()), 1)
+        n = len(spec.seeds)
+        for i, size in enumerate(pending):
+            runs = list(range(i * n, (i + 1) * n))
+            part = cell.result.take(runs)
+            share = int(part.env_steps.sum()) / total_steps
+            store.write_cell(
+                keys[size],
+                part,
+                cell.pretrain_steps[runs],
+                wall * share,
+                cell.pretrain_seconds * share,
+                versions(),
+            )
+            if on_cell is not None:
+                on_cell(keys[size], True)
+
+
+def parse_sizes(text: str) -> tuple[int, ...]:
+    """``"3,4,5"`` or ``"3-8"`` to a tuple of sizes."""
+    if "-" in text:
+        low, high = (int(t) for t in text.split("-", 1))
+        return tuple(range(low, high + 1))
+    return tuple(int(t) for t in text.split(",") if t)
+
+
+def scale_spec(
+    scale: str,
+    seeds: int | None,
+    episodes: int | None,
+    sizes: Sequence[int] | None,
+    agents: Sequence[str] | None,
+    presets: Sequence[str],
+) -> GridSpec:
+    if scale not in SCALES:
+        raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
+    base = SCALES[scale]
+    return GridSpec(
+        seeds=tuple(range(seeds)) if seeds else base.seeds,
+        episodes=episodes or base.episodes,
+        sizes=tuple(sizes) if sizes is not None else base.sizes,
+        agents=tuple(agents) if agents else base.agents,
+        presets=tuple(presets),
+    )
