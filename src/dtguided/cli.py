@@ -119,7 +119,180 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="write episodes.csv and run.json here (default: write nothing)",
     )
+    train.set_defaults(handler=_train, parser=train)
+
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="run the paper's experiment grid into a results store, then write figures and report",
+        description="Run the paper's grid (cart pole and mazes, every agent) into a DuckDB store "
+        "in --out, resuming where a previous run of the same command stopped, then draw the "
+        "figures and write report.md / report.html.",
+    )
+    reproduce.add_argument(
+        "--scale",
+        choices=("quick", "full"),
+        default="quick",
+        help="quick (default): 4 seeds, 100 episodes, m = 3 and 5, about 2 "
+        "minutes; full: the paper's 100 seeds, 500 episodes, m = 3..8",
+    )
+    reproduce.add_argument(
+        "--preset",
+        choices=(*PRESETS, "both"),
+        default="paper",
+        help="paper (default), original-code, or both",
+    )
+    reproduce.add_argument(
+        "--seeds", type=_positive_int, metavar="N", help="override the scale's number of seeds"
+    )
+    reproduce.add_argument(
+        "--episodes", type=_positive_int, metavar="E", help="override the scale's episodes per run"
+    )
+    reproduce.add_argument(
+        "--sizes",
+        type=_sizes,
+        metavar="SIZES",
+        help="maze sizes, e.g. 3-8 or 3,5 (override the scale's)",
+    )
+    reproduce.add_argument(
+        "--agents",
+        type=_agents,
+        metavar="AGENTS",
+        help=f"comma-separated subset of {','.join(AGENTS)}",
+    )
+    reproduce.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results"),
+        metavar="DIR",
+        help="results folder (default ./results)",
+    )
+    reproduce.set_defaults(handler=_reproduce, parser=reproduce)
+
+    report = commands.add_parser(
+        "report",
+        help="redraw the figures and rewrite the report from a results store",
+        description="Regenerate figures, report.md and report.html from DIR/results.duckdb "
+        "without training.",
+    )
+    report.add_argument("dir", type=Path, metavar="DIR", help="a folder written by reproduce")
+    report.set_defaults(handler=_report, parser=report)
+
+    export = commands.add_parser(
+        "export",
+        help="write every stored episode with its run's settings as CSV or Parquet",
+        description="Write DIR/episodes.csv or DIR/episodes.parquet: every episode joined with "
+        "its run's env, maze size, agent, preset and seed.",
+    )
+    export.add_argument("dir", type=Path, metavar="DIR", help="destination folder")
+    export.add_argument(
+        "--store",
+        type=Path,
+        default=Path("results"),
+        metavar="STORE",
+        help="folder holding results.duckdb (default ./results)",
+    )
+    export.add_argument(
+        "--format", choices=("csv", "parquet"), default="csv", help="file format (default csv)"
+    )
+    export.set_defaults(handler=_export, parser=export)
     return parser
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    from dtguided.experiments.grid import parse_sizes
+
+    try:
+        sizes = parse_sizes(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sizes like 3-8 or 3,5; got {text!r}") from None
+    for size in sizes:
+        if not 3 <= size <= 16:
+            raise argparse.ArgumentTypeError(f"maze sizes must be in 3..16, got {size}")
+    return sizes
+
+
+def _agents(text: str) -> tuple[str, ...]:
+    agents = tuple(a for a in text.split(",") if a)
+    for agent in agents:
+        if agent not in AGENTS:
+            raise argparse.ArgumentTypeError(
+                f"unknown agent {agent!r}; expected some of {','.join(AGENTS)}"
+            )
+    return agents
+
+
+def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from tqdm import tqdm
+
+    from dtguided.analysis.report import write_report
+    from dtguided.experiments.grid import count_cells, run_grid, scale_spec
+    from dtguided.experiments.output import check_output_dir
+    from dtguided.experiments.store import Store, StoreError
+
+    presets = PRESETS if args.preset == "both" else (args.preset,)
+    try:
+        spec = scale_spec(args.scale, args.seeds, args.episodes, args.sizes, args.agents, presets)
+        check_output_dir(args.out)
+        args.out.mkdir(parents=True, exist_ok=True)
+        store = Store(args.out)
+    except (ValueError, StoreError) as error:
+        parser.error(str(error))
+    total = count_cells(spec)
+    print(
+        f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, "
+        f"maze sizes {list(spec.sizes)}, presets {list(spec.presets)} -> {args.out}",
+        file=sys.stderr,
+    )
+    with (
+        store,
+        tqdm(total=total, unit="cell", desc="grid", position=0, file=sys.stderr) as grid,
+        tqdm(
+            total=spec.episodes, unit="ep", desc="cell", position=1, leave=False, file=sys.stderr
+        ) as job,
+    ):
+
+        def on_cell(key, ran: bool) -> None:
+            size = "" if key.maze_size is None else f" m={key.maze_size}"
+            state = "stored" if ran else "already stored"
+            print(f"{state}: {key.agent} on {key.env}{size} ({key.preset})", flush=True)
+            grid.update(1)
+            job.reset(total=spec.episodes)
+
+        def progress(name: str, done: int, episodes: int) -> None:
+            job.set_description(name)
+            job.update(done - job.n)
+
+        run_grid(spec, store, on_cell, progress)
+    paths = write_report(args.out)
+    print(f"wrote {', '.join(str(p) for p in paths)} and the figures in {args.out}")
+    return 0
+
+
+def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.analysis.report import write_report
+    from dtguided.experiments.store import StoreError
+
+    try:
+        paths = write_report(args.dir)
+    except StoreError as error:
+        parser.error(str(error))
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.experiments.store import Store, StoreError
+
+    try:
+        check = Path(args.dir)
+        if check.exists() and not check.is_dir():
+            raise ValueError(f"export folder {str(check)!r} is a file")
+        with Store(args.store, read_only=True) as store:
+            path = store.export(args.dir, args.format)
+    except (ValueError, StoreError) as error:
+        parser.error(str(error))
+    print(f"wrote {path}")
+    return 0
 
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -194,8 +367,7 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    subparser = parser._subparsers._group_actions[0].choices[args.command]
-    return _train(args, subparser)
+    return args.handler(args, args.parser)
 
 
 if __name__ == "__main__":

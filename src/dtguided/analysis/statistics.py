@@ -35,3 +35,43 @@ def phase_means(returns: np.ndarray, window: int = 50) -> tuple[np.ndarray, np.n
     """Per-run mean return over the first and the last ``window`` episodes (``[runs, E]``)."""
     window = min(window, returns.shape[1])
     return returns[:, :window].mean(axis=1), returns[:, -window:].mean(axis=1)
+
+
+def bootstrap_curve(
+    returns: np.ndarray, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-episode mean over runs of ``[runs, E]`` with a percentile-bootstrap band.
+
+    Resampling runs with replacement is a multinomial count per run, so each bootstrap mean
+    curve is one matrix product instead of a ``[resamples, runs, E]`` gather.
+    """
+    runs = returns.shape[0]
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(runs, np.full(runs, 1.0 / runs), size=resamples)
+    curves = counts @ returns / runs
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(curves, [tail, 1.0 - tail], axis=0)
+    return returns.mean(axis=0), low, high
+
+
+def paired_relative_gain(
+    treated: np.ndarray,
+    baseline: np.ndarray,
+    worst: float,
+    confidence: float = 0.95,
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> Estimate:
+    """``(mean(treated) - mean(baseline)) / (mean(baseline) - worst)``, bootstrap over paired
+    runs (run i of both used the same seed, hence the same maze)."""
+    treated, baseline = np.asarray(treated, float), np.asarray(baseline, float)
+    rng = np.random.default_rng(seed)
+    index = rng.integers(0, treated.size, (resamples, treated.size))
+
+    def gain(t, b):
+        return (t.mean(axis=-1) - b.mean(axis=-1)) / (b.mean(axis=-1) - worst)
+
+    samples = gain(treated[index], baseline[index])
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(samples, [tail, 1.0 - tail])
+    return Estimate(float(gain(treated, baseline)), float(low), float(high))
