@@ -1,0 +1,195 @@
+"""The reproduction grid end to end: store, figures, report, resume after SIGKILL, export."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pytest
+from rliable import library as rly
+from rliable import metrics
+
+from dtguided.analysis.statistics import bootstrap_mean
+from dtguided.experiments.grid import GridSpec, run_grid
+from dtguided.experiments.store import Store, StoreError
+
+TINY = ["--seeds", "2", "--episodes", "20", "--sizes", "3,4", "--agents", "dt,ppo,dt-ppo"]
+
+
+def _reproduce(out: Path, *extra: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "dtguided.cli", "reproduce", *TINY, "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        **kwargs,
+    )
+
+
+def _stored(out: Path) -> pd.DataFrame:
+    """The stored episodes, less the wall-clock column (a measurement, never reproducible)."""
+    with Store(out, read_only=True) as store:
+        return store.episodes().drop(columns="wall_time")
+
+
+@pytest.fixture(scope="module")
+def tiny_grid(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("grid")
+    result = _reproduce(out)
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def test_tiny_grid_writes_store_figures_and_report(tiny_grid):
+    episodes = _stored(tiny_grid)
+    # cart pole and mazes 3, 4 for three agents, 2 seeds, 20 episodes each.
+    assert len(episodes) == 3 * 3 * 2 * 20
+    assert set(episodes["agent"]) == {"dt", "ppo", "dt-ppo"}
+    for name in (
+        "fig2-cartpole-paper",
+        "fig3-maze-curves-paper",
+        "fig4-maze-reward-by-size-paper",
+        "fig5-maze-time-per-step-paper",
+    ):
+        for suffix in (".png", ".pdf"):
+            assert (tiny_grid / f"{name}{suffix}").stat().st_size > 1000
+    report = (tiny_grid / "report.md").read_text()
+    for heading in ("Cart pole, Fig. 2", "Maze, Fig. 3-5", "headline claims", "rliable", "Cost"):
+        assert heading in report
+    assert "data:image/png;base64," in (tiny_grid / "report.html").read_text()
+
+
+def test_rerun_skips_finished_cells(tiny_grid):
+    before = _stored(tiny_grid)
+    result = _reproduce(tiny_grid)
+    assert result.returncode == 0
+    assert result.stdout.count("already stored") == 9 and "stored: " not in result.stdout.replace(
+        "already stored: ", ""
+    )
+    pd.testing.assert_frame_equal(before, _stored(tiny_grid))
+
+
+def test_resume_after_sigkill_gives_the_uninterrupted_rows(tiny_grid, tmp_path):
+    out = tmp_path / "killed"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "dtguided.cli", "reproduce", *TINY, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    stored = 0
+    for line in process.stdout:
+        stored += line.startswith("stored:")
+        if stored == 4:  # past cart pole and into the maze jobs
+            os.kill(process.pid, signal.SIGKILL)
+            break
+    process.wait()
+    assert process.returncode == -signal.SIGKILL
+    partial = _stored(out)
+    assert 0 < len(partial) < 3 * 3 * 2 * 20
+    assert len(partial) % 40 == 0  # only whole cells are ever visible
+    assert _reproduce(out).returncode == 0
+    pd.testing.assert_frame_equal(_stored(out), _stored(tiny_grid))
+
+
+def test_export_csv_and_parquet(tiny_grid, tmp_path):
+    for fmt in ("csv", "parquet"):
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "dtguided.cli",
+                "export",
+                str(tmp_path / fmt),
+                "--store",
+                str(tiny_grid),
+                "--format",
+                fmt,
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        assert "wrote" in result.stdout
+    csv = pd.read_csv(tmp_path / "csv" / "episodes.csv")
+    parquet = duckdb.sql(f"SELECT * FROM '{tmp_path / 'parquet' / 'episodes.parquet'}'").df()
+    assert len(csv) == len(parquet) == 360
+    assert {"env", "maze_size", "agent", "preset", "seed", "episode", "return"} <= set(csv)
+
+
+def test_store_refuses_a_second_writer(tiny_grid):
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import duckdb, sys, time; c = duckdb.connect(sys.argv[1]); "
+            "print('ready', flush=True); time.sleep(30)",
+            str(tiny_grid / "results.duckdb"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "ready"
+        result = _reproduce(tiny_grid)
+        assert result.returncode == 2
+        assert "in use by another process" in result.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_store_refuses_corrupt_and_newer_files(tmp_path):
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    (corrupt / "results.duckdb").write_bytes(b"not a database" * 100)
+    with pytest.raises(StoreError, match=r"corrupt|unreadable"):
+        Store(corrupt)
+    newer = tmp_path / "newer"
+    newer.mkdir()
+    Store(newer).close()
+    con = duckdb.connect(str(newer / "results.duckdb"))
+    con.execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'")
+    con.close()
+    with pytest.raises(StoreError, match="schema version 99"):
+        Store(newer)
+
+
+def test_grid_spec_rejects_bad_values():
+    with pytest.raises(ValueError, match="unknown preset"):
+        GridSpec(presets=("nope",))
+    with pytest.raises(ValueError, match="unknown agent"):
+        GridSpec(agents=("a2c",))
+    with pytest.raises(ValueError, match=r"sizes must be in 3\.\.16"):
+        GridSpec(sizes=(2,))
+
+
+def test_statistics_match_rliable_on_fixed_data():
+    rng = np.random.default_rng(0)
+    scores = rng.normal(size=(40, 1))
+    ours = bootstrap_mean(scores[:, 0], resamples=20_000)
+    point, interval = rly.get_interval_estimates(
+        {"x": scores},
+        lambda x: np.array([np.mean(x)]),
+        reps=20_000,
+        random_state=np.random.RandomState(0),
+    )
+    assert ours.mean == pytest.approx(point["x"][0])
+    np.testing.assert_allclose([ours.low, ours.high], interval["x"][:, 0], atol=0.02)
+    iqm = metrics.aggregate_iqm(scores)
+    middle = np.sort(scores[:, 0])[10:30].mean()
+    assert iqm == pytest.approx(middle)
+
+
+def test_run_grid_in_python_resumes(tmp_path):
+    spec = GridSpec(seeds=(0,), episodes=3, sizes=(3,), agents=("dt",), cartpole=True)
+    seen = []
+    with Store(tmp_path) as store:
+        run_grid(spec, store, on_cell=lambda key, ran: seen.append(ran))
+        run_grid(spec, store, on_cell=lambda key, ran: seen.append(ran))
+    assert seen == [True, True, False, False]
