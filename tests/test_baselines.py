@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from dtguided.algos.fper import (
 )
 from dtguided.algos.imitation import train_imitation
 from dtguided.algos.networks import critic_value
+from dtguided.algos.ppo import rollout_batch
 from dtguided.algos.train import env_step, init_run, train
 from dtguided.algos.transfer import train_transfer
 from dtguided.analysis.statistics import phase_means
@@ -157,15 +159,17 @@ def test_unknown_preset():
 def test_original_code_treats_truncation_as_termination():
     problem = make_problem("cartpole")
     params = problem.env.default_params()
-    rewards = {}
+    returns = {}
     for preset in PRESETS:
         agent = make_agent("ppo", problem, preset)
         state = init_run(0, problem.env, params, agent, 5)
         state = state._replace(env_state=state.env_state._replace(time=jnp.int32(99)))
-        _, transition = env_step(state, problem.env, params, agent)
-        assert bool(transition.done)
-        rewards[preset] = float(transition.reward)
-        final_obs = problem.env.step(None, state.env_state, transition.action, params).obs
-        bootstrap = 0.99 * float(critic_value(state.learner.params, final_obs))
-    assert rewards["original-code"] == 1.0
-    assert rewards["paper"] == pytest.approx(1.0 + bootstrap, rel=1e-5)
+        next_state, transition = env_step(state, problem.env, params, agent)
+        assert bool(transition.done) and bool(transition.truncated)
+        rollout = jax.tree.map(lambda x: x[None], transition)
+        batch = rollout_batch(rollout, state.learner.params, next_state.obs, agent.ppo)
+        returns[preset] = float(batch.returns[0])
+        bootstrap = 0.99 * float(critic_value(state.learner.params, transition.next_obs))
+    assert returns["original-code"] == pytest.approx(1.0)
+    assert returns["paper"] == pytest.approx(1.0 + bootstrap, rel=1e-5)
+    assert abs(bootstrap) > 1e-4  # the two presets really differ here

@@ -63,9 +63,10 @@ class Transition(NamedTuple):
     obs: jax.Array
     action: jax.Array
     log_prob: jax.Array
-    value: jax.Array
-    reward: jax.Array  # with the truncation bootstrap already added where it applies
+    reward: jax.Array  # the environment's reward
     done: jax.Array  # the episode ended after this step (terminated or truncated)
+    truncated: jax.Array  # it ended by the step cap, not in a terminal state
+    next_obs: jax.Array  # the observation the step led to, before any reset
     guidance: jax.Array  # [num_actions]: w * log p_DT(obs), added to the actor's logits
 
 
@@ -136,10 +137,27 @@ def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array
     }
 
 
-def rollout_batch(rollout: Transition, last_value: jax.Array, config: PPOConfig) -> Batch:
-    """The whole rollout as one batch with its advantages and returns."""
+def rollout_batch(
+    rollout: Transition, params: Params, last_obs: jax.Array, config: PPOConfig
+) -> Batch:
+    """The whole rollout as one batch with its advantages and returns.
+
+    The critic is evaluated here, on the whole rollout at once, rather than once per step of
+    the collection loop: the weights do not change during a rollout. A truncated step's reward
+    gets ``gamma * V(next_obs)`` added (SB3's bootstrap) when ``bootstrap_truncation`` is set.
+    """
+    values = critic_value(params, rollout.obs)
+    rewards = rollout.reward
+    if config.bootstrap_truncation:
+        final_values = critic_value(params, rollout.next_obs)
+        rewards = rewards + jnp.where(rollout.truncated, config.gamma * final_values, 0.0)
     advantages, returns = gae(
-        rollout.reward, rollout.value, rollout.done, last_value, config.gamma, config.gae_lambda
+        rewards,
+        values,
+        rollout.done,
+        critic_value(params, last_obs),
+        config.gamma,
+        config.gae_lambda,
     )
     return Batch(
         rollout.obs,

@@ -19,7 +19,7 @@ import numpy as np
 
 from dtguided.algos.agents import AgentConfig
 from dtguided.algos.fper import fper_update
-from dtguided.algos.networks import actor_logits, critic_value, init_actor_critic
+from dtguided.algos.networks import actor_logits, init_actor_critic
 from dtguided.algos.ppo import LearnerState, Transition, make_optimizer, rollout_batch, update
 from dtguided.envs.base import Env
 from dtguided.guidance.dt_agent import dt_logits
@@ -118,7 +118,6 @@ def env_step(
         logits = actor_logits(params, state.obs) + guidance
     action = jax.random.categorical(act_key, logits)
     log_prob = jax.nn.log_softmax(logits)[action]
-    value = critic_value(params, state.obs)
 
     ts = env.step(step_key, state.env_state, action, env_params)
     belief = (
@@ -127,11 +126,6 @@ def env_step(
         else state.belief
     )
     done = ts.terminated | ts.truncated
-    reward = ts.reward
-    if agent.ppo.bootstrap_truncation:
-        reward = reward + jnp.where(
-            ts.truncated, agent.ppo.gamma * critic_value(params, ts.obs), 0.0
-        )
     episode_return = state.episode_return + ts.reward
     episode_length = state.episode_length + 1
     env_steps = state.env_steps + 1
@@ -152,7 +146,9 @@ def env_step(
         jnp.where(done, 0, episode_length),
         log,
     )
-    transition = Transition(state.obs, action, log_prob, value, reward, done, guidance)
+    transition = Transition(
+        state.obs, action, log_prob, ts.reward, done, ts.truncated, ts.obs, guidance
+    )
     return next_state, transition
 
 
@@ -170,7 +166,7 @@ def iteration(state: RunState, env_params: Any, env: Env, agent: AgentConfig) ->
     new, rollout = jax.lax.scan(step, state, length=agent.ppo.n_steps)
     if agent.learns:
         key, update_key = jax.random.split(new.key)
-        batch = rollout_batch(rollout, critic_value(new.learner.params, new.obs), agent.ppo)
+        batch = rollout_batch(rollout, new.learner.params, new.obs, agent.ppo)
         if agent.kind == "se-ppo":
             learner = fper_update(new.learner, batch, update_key, agent.ppo, agent.fper)
         else:
@@ -225,6 +221,23 @@ def compile_iteration(env: Env, agent: AgentConfig, state: RunState, env_params:
     return compiled, time.perf_counter() - start
 
 
+#: The batch is compacted (finished runs dropped) when at most half of it is still training,
+#: down to this size: runs that finish early stop costing compute, for log2(runs) recompiles.
+MIN_BATCH = 4
+
+
+def _batch_size(active: int) -> int:
+    return max(MIN_BATCH, 1 << max(active - 1, 0).bit_length())
+
+
+def _take(tree: Any, index: np.ndarray) -> Any:
+    return jax.tree.map(lambda x: x[index], tree)
+
+
+def _put(tree: Any, index: np.ndarray, part: Any) -> Any:
+    return jax.tree.map(lambda x, y: x.at[index].set(y), tree, part)
+
+
 def train(
     env: Env,
     agent: AgentConfig,
@@ -239,6 +252,7 @@ def train(
     ``env_params[i]`` configures run i (e.g. its maze); ``progress(done, total)`` is called
     between iterations with the episodes completed by the slowest run. ``initial`` (stacked
     over runs) starts each run from given weights and optimiser state instead of a fresh init.
+    Finished runs are frozen, and dropped from the batch once half of it has finished.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -247,27 +261,40 @@ def train(
     if agent.uses_utility:
         obs, _ = env.reset(jax.random.key(0), env_params[0])
         check_utility(agent.utility, obs, env_params[0], env.num_actions)
-    params = stack_runs(env_params)
+    all_params = stack_runs(env_params)
     runs = zip(seeds, env_params, strict=True)
-    state = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
+    everything = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
     if initial is not None:
-        state = state._replace(learner=jax.tree.map(jnp.copy, initial))  # ours to donate
-    compiled, compile_seconds = compile_iteration(env, agent, state, params)
+        everything = everything._replace(learner=initial)  # the batch in flight is a copy
+    slots = np.arange(len(seeds))  # the run held by each slot of the batch in flight
+    state, params = _take(everything, slots), all_params
+    programs: dict[int, Any] = {}
+    compile_seconds = 0.0
     start = time.perf_counter()
     wall_times = np.zeros((len(seeds), episodes))
     counts = np.zeros(len(seeds), dtype=np.int64)
     iterations = 0
     while counts.min() < episodes:
-        state = compiled(state, params)
-        new_counts = np.minimum(np.asarray(state.log.count), episodes)
-        elapsed = time.perf_counter() - start
-        for run in np.flatnonzero(new_counts > counts):
-            wall_times[run, counts[run] : new_counts[run]] = elapsed
-        counts = new_counts
+        if len(slots) not in programs:
+            programs[len(slots)], seconds = compile_iteration(env, agent, state, params)
+            compile_seconds += seconds
+        state = programs[len(slots)](state, params)
+        counts[slots] = np.minimum(np.asarray(state.log.count), episodes)
+        elapsed = time.perf_counter() - start - compile_seconds
+        for run in slots:
+            wall_times[run, (np.arange(episodes) < counts[run]) & (wall_times[run] == 0)] = elapsed
         iterations += 1
         if progress is not None:
             progress(int(counts.min()), episodes)
-    log = jax.tree.map(np.asarray, state.log)
+        active = np.flatnonzero(counts < episodes)
+        if len(active) > 0 and _batch_size(len(active)) < len(slots):
+            everything = _put(everything, slots, state)
+            size = _batch_size(len(active))
+            padding = np.flatnonzero(counts >= episodes)[: size - len(active)]
+            slots = np.concatenate([active, padding])
+            state, params = _take(everything, slots), _take(all_params, slots)
+    everything = _put(everything, slots, state)
+    log = jax.tree.map(np.asarray, everything.log)
     return TrainResult(
         returns=log.returns,
         lengths=log.lengths,
@@ -276,7 +303,7 @@ def train(
         wall_times=wall_times,
         env_steps=log.end_steps[:, -1],
         compile_seconds=compile_seconds,
-        train_seconds=time.perf_counter() - start,
+        train_seconds=time.perf_counter() - start - compile_seconds,
         iterations=iterations,
-        learners=state.learner,
+        learners=everything.learner,
     )
