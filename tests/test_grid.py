@@ -97,6 +97,12 @@ def test_resume_after_sigkill_gives_the_uninterrupted_rows(tiny_grid, tmp_path):
     pd.testing.assert_frame_equal(_stored(out), _stored(tiny_grid))
 
 
+def test_process_executor_gives_the_local_numbers(tiny_grid, tmp_path):
+    result = _reproduce(tmp_path, "--executor", "process", "--workers", "2")
+    assert result.returncode == 0, result.stderr
+    pd.testing.assert_frame_equal(_stored(tmp_path), _stored(tiny_grid))
+
+
 def test_export_csv_and_parquet(tiny_grid, tmp_path):
     for fmt in ("csv", "parquet"):
         result = subprocess.run(

@@ -160,6 +160,19 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"comma-separated subset of {','.join(AGENTS)}",
     )
     reproduce.add_argument(
+        "--executor",
+        choices=("local", "process"),
+        default="local",
+        help="local (default): every job in this process; process: a pool of worker processes, "
+        "one per core (about 1.5x faster on 2 cores, same numbers)",
+    )
+    reproduce.add_argument(
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help="worker processes for --executor process (default: one per core)",
+    )
+    reproduce.add_argument(
         "--out",
         type=Path,
         default=Path("results"),
@@ -225,6 +238,7 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     from tqdm import tqdm
 
     from dtguided.analysis.report import write_report
+    from dtguided.experiments.executors import ProcessExecutor
     from dtguided.experiments.grid import count_cells, run_grid, scale_spec
     from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.store import Store, StoreError
@@ -237,32 +251,38 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
         store = Store(args.out)
     except (ValueError, StoreError) as error:
         parser.error(str(error))
+    executor = ProcessExecutor(args.workers) if args.executor == "process" else None
     total = count_cells(spec)
     print(
         f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, "
         f"maze sizes {list(spec.sizes)}, presets {list(spec.presets)} -> {args.out}",
         file=sys.stderr,
     )
-    with (
-        store,
-        tqdm(total=total, unit="cell", desc="grid", position=0, file=sys.stderr) as grid,
-        tqdm(
-            total=spec.episodes, unit="ep", desc="cell", position=1, leave=False, file=sys.stderr
-        ) as job,
-    ):
+    bars: dict[str, tqdm] = {}
+    with store, tqdm(total=total, unit="cell", desc="grid", file=sys.stderr) as grid:
 
         def on_cell(key, ran: bool) -> None:
             size = "" if key.maze_size is None else f" m={key.maze_size}"
             state = "stored" if ran else "already stored"
             print(f"{state}: {key.agent} on {key.env}{size} ({key.preset})", flush=True)
             grid.update(1)
-            job.reset(total=spec.episodes)
+            bar = bars.pop(f"{key.agent} on {key.env} ({key.preset})", None)
+            if bar is not None:
+                bar.close()
 
         def progress(name: str, done: int, episodes: int) -> None:
-            job.set_description(name)
-            job.update(done - job.n)
+            if name not in bars:
+                bars[name] = tqdm(
+                    total=episodes,
+                    unit="ep",
+                    desc=name,
+                    leave=False,
+                    position=len(bars) + 1,
+                    file=sys.stderr,
+                )
+            bars[name].update(done - bars[name].n)
 
-        run_grid(spec, store, on_cell, progress)
+        run_grid(spec, store, executor, on_cell, progress)
     paths = write_report(args.out)
     print(f"wrote {', '.join(str(p) for p in paths)} and the figures in {args.out}")
     return 0

@@ -13,12 +13,18 @@ import json
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from dtguided.experiments.output import versions
 from dtguided.experiments.presets import PRESETS, make_agent
 from dtguided.experiments.problems import make_problem
 from dtguided.experiments.runner import run_cell
 from dtguided.experiments.store import CellKey, Store
+
+if TYPE_CHECKING:
+    from dtguided.experiments.executors import Executor
 
 CARTPOLE_AGENTS = ("dt", "ppo", "se-ppo", "il-ppo", "dt-ppo")
 MAZE_AGENTS = ("dt", "ppo", "tl-ppo", "se-ppo", "dt-ppo")
@@ -95,53 +101,120 @@ def count_cells(spec: GridSpec) -> int:
     return sum(len(job.sizes) for job in jobs(spec))
 
 
-def run_grid(
-    spec: GridSpec,
-    store: Store,
-    on_cell: Callable[[CellKey, bool], None] | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
-) -> None:
-    """Run every cell of ``spec`` not yet in ``store``.
+@dataclass(frozen=True)
+class Task:
+    """The pending cells of one job: what an executor ships to a worker (picklable)."""
 
-    ``on_cell(key, ran)`` is called once per cell (``ran`` False when it was already stored);
-    ``progress(job_name, episodes_done, episodes)`` reports the job in flight.
-    """
+    job: Job
+    spec: GridSpec
+    sizes: tuple[int | None, ...]
+
+    @property
+    def name(self) -> str:
+        return job_name(self.job)
+
+
+def job_name(job: Job) -> str:
+    return f"{job.agent} on {job.env} ({job.preset})"
+
+
+@dataclass
+class CellOutcome:
+    """A finished cell as plain NumPy data, ready for the store."""
+
+    key: CellKey
+    returns: np.ndarray
+    lengths: np.ndarray
+    weights: np.ndarray
+    end_steps: np.ndarray
+    wall_times: np.ndarray
+    env_steps: np.ndarray
+    pretrain_steps: np.ndarray
+    wall_seconds: float
+    compile_seconds: float
+    pretrain_seconds: float
+    versions: dict
+
+
+def plan(spec: GridSpec, store: Store) -> tuple[list[Task], list[CellKey]]:
+    """The tasks still to run, largest first, and the keys of the cells already stored."""
+    tasks, done = [], []
     for job in jobs(spec):
         keys = {size: cell_key(job, spec, size) for size in job.sizes}
-        pending = [size for size in job.sizes if not store.has_cell(keys[size])]
-        for size in job.sizes:
-            if size not in pending and on_cell is not None:
-                on_cell(keys[size], False)
-        if not pending:
-            continue
-        problem, agent = _setup(job, spec, pending[0])
-        seeds = [seed for _ in pending for seed in spec.seeds]
-        params = [
-            problem.env.params(size, seed) if size else problem.params(seed)
-            for size in pending
-            for seed in spec.seeds
-        ]
-        name = f"{job.agent} on {job.env} ({job.preset})"
-        report = None if progress is None else (lambda d, t, name=name: progress(name, d, t))
-        start = time.perf_counter()
-        cell = run_cell(problem.env, agent, seeds, params, spec.episodes, report)
-        wall = time.perf_counter() - start
-        total_steps = max(int(cell.result.env_steps.sum()), 1)
-        n = len(spec.seeds)
-        for i, size in enumerate(pending):
-            runs = list(range(i * n, (i + 1) * n))
-            part = cell.result.take(runs)
-            share = int(part.env_steps.sum()) / total_steps
-            store.write_cell(
-                keys[size],
-                part,
+        pending = tuple(size for size in job.sizes if not store.has_cell(keys[size]))
+        done += [keys[size] for size in job.sizes if size not in pending]
+        if pending:
+            tasks.append(Task(job, spec, pending))
+    tasks.sort(key=lambda t: -(sum(size or 4 for size in t.sizes) ** 2))
+    return tasks, done
+
+
+def execute(
+    task: Task, progress: Callable[[str, int, int], None] | None = None
+) -> list[CellOutcome]:
+    """Train the task's cells (all its maze sizes in one program); pure, runs in any process."""
+    job, spec = task.job, task.spec
+    problem, agent = _setup(job, spec, task.sizes[0])
+    seeds = [seed for _ in task.sizes for seed in spec.seeds]
+    params = [
+        problem.env.params(size, seed) if size else problem.params(seed)
+        for size in task.sizes
+        for seed in spec.seeds
+    ]
+    report = None if progress is None else (lambda d, t: progress(task.name, d, t))
+    start = time.perf_counter()
+    cell = run_cell(problem.env, agent, seeds, params, spec.episodes, report)
+    wall = time.perf_counter() - start
+    result = cell.result
+    total_steps = max(int(result.env_steps.sum()), 1)
+    n = len(spec.seeds)
+    outcomes = []
+    for i, size in enumerate(task.sizes):
+        runs = slice(i * n, (i + 1) * n)
+        share = int(result.env_steps[runs].sum()) / total_steps
+        outcomes.append(
+            CellOutcome(
+                cell_key(job, spec, size),
+                result.returns[runs],
+                result.lengths[runs],
+                result.weights[runs],
+                result.end_steps[runs],
+                result.wall_times[runs],
+                result.env_steps[runs],
                 cell.pretrain_steps[runs],
                 wall * share,
+                result.compile_seconds,
                 cell.pretrain_seconds * share,
                 versions(),
             )
+        )
+    return outcomes
+
+
+def run_grid(
+    spec: GridSpec,
+    store: Store,
+    executor: Executor | None = None,
+    on_cell: Callable[[CellKey, bool], None] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> None:
+    """Run every cell of ``spec`` not yet in ``store``; only this process writes the store.
+
+    ``on_cell(key, ran)`` is called once per cell (``ran`` False when it was already stored),
+    right after a ran cell is committed; ``progress(job_name, episodes_done, episodes)``
+    reports the jobs in flight.
+    """
+    from dtguided.experiments.executors import InProcessExecutor
+
+    tasks, done = plan(spec, store)
+    for key in done:
+        if on_cell is not None:
+            on_cell(key, False)
+    for outcomes in (executor or InProcessExecutor()).run(tasks, progress):
+        for outcome in outcomes:
+            store.write_cell(outcome)
             if on_cell is not None:
-                on_cell(keys[size], True)
+                on_cell(outcome.key, True)
 
 
 def parse_sizes(text: str) -> tuple[int, ...]:

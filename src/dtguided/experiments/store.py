@@ -11,13 +11,14 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import duckdb
 import numpy as np
 import pandas as pd
 
-from dtguided.algos.train import TrainResult
+if TYPE_CHECKING:
+    from dtguided.experiments.grid import CellOutcome
 
 SCHEMA_VERSION = 1
 STORE_NAME = "results.duckdb"
@@ -124,16 +125,9 @@ class Store:
         row = self.con.execute("SELECT 1 FROM cells WHERE cell_hash = ?", [key.hash]).fetchone()
         return row is not None
 
-    def write_cell(
-        self,
-        key: CellKey,
-        result: TrainResult,
-        pretrain_steps: np.ndarray,
-        wall_seconds: float,
-        pretrain_seconds: float,
-        versions: dict[str, Any],
-    ) -> None:
+    def write_cell(self, outcome: CellOutcome) -> None:
         """The cell's row, its runs and their episodes, in one transaction."""
+        key = outcome.key
         cell = key.hash
         runs = pd.DataFrame(
             {
@@ -144,21 +138,21 @@ class Store:
                 "agent": key.agent,
                 "preset": key.preset,
                 "seed": list(key.seeds),
-                "env_steps": result.env_steps.astype(np.int64),
-                "pretrain_steps": np.asarray(pretrain_steps, dtype=np.int64),
-                "wall_seconds": wall_seconds,
+                "env_steps": outcome.env_steps.astype(np.int64),
+                "pretrain_steps": np.asarray(outcome.pretrain_steps, dtype=np.int64),
+                "wall_seconds": outcome.wall_seconds,
             }
         )
-        n_runs, n_episodes = result.returns.shape
+        n_runs, n_episodes = outcome.returns.shape
         episodes = pd.DataFrame(
             {
                 "run_id": np.repeat(runs["run_id"].to_numpy(), n_episodes),
                 "episode": np.tile(np.arange(n_episodes), n_runs),
-                "return": result.returns.ravel().astype(np.float64),
-                "length": result.lengths.ravel(),
-                "weight": result.weights.ravel().astype(np.float64),
-                "end_step": result.end_steps.ravel().astype(np.int64),
-                "wall_time": result.wall_times.ravel(),
+                "return": outcome.returns.ravel().astype(np.float64),
+                "length": outcome.lengths.ravel(),
+                "weight": outcome.weights.ravel().astype(np.float64),
+                "end_step": outcome.end_steps.ravel().astype(np.int64),
+                "wall_time": outcome.wall_times.ravel(),
             }
         )
         self.con.begin()
@@ -180,11 +174,11 @@ class Store:
                     len(key.seeds),
                     key.episodes,
                     key.config,
-                    json.dumps(versions),
-                    wall_seconds,
-                    result.compile_seconds,
-                    pretrain_seconds,
-                    int(result.env_steps.sum()),
+                    json.dumps(outcome.versions),
+                    outcome.wall_seconds,
+                    outcome.compile_seconds,
+                    outcome.pretrain_seconds,
+                    int(outcome.env_steps.sum()),
                 ],
             )
             self.con.commit()
