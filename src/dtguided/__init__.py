@@ -1,3 +1,18 @@
-"""dtguided: Decision-Theory-guided deep reinforcement learning in JAX."""
+"""dtguided: Decision-Theory-guided deep reinforcement learning in JAX.
+
+Importing it registers the Gymnasium environments ``dtguided/CartPole-v0`` and
+``dtguided/Maze-v0`` (lazily: nothing heavy is imported until ``gymnasium.make``).
+"""
 
 __version__ = "0.1.0"
+
+
+def _register() -> None:
+    import gymnasium
+
+    for env_id, entry in (("dtguided/CartPole-v0", "CartPoleEnv"), ("dtguided/Maze-v0", "MazeEnv")):
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point=f"dtguided.envs.wrappers:{entry}")
+
+
+_register()
