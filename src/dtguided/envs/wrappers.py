@@ -11,7 +11,6 @@ from typing import Any, ClassVar
 
 import gymnasium
 import jax
-import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
@@ -22,9 +21,15 @@ _jit_cache: dict[Any, Any] = {}
 
 
 def _jitted(env: Any) -> tuple[Any, Any]:
+    """Jitted ``reset`` and ``advance`` (split the key, then step), one call per env step."""
     kind = (type(env), getattr(env, "max_size", None))
     if kind not in _jit_cache:
-        _jit_cache[kind] = (jax.jit(env.reset), jax.jit(env.step))
+
+        def advance(key, state, action, params):
+            key, step_key = jax.random.split(key)
+            return key, env.step(step_key, state, action, params)
+
+        _jit_cache[kind] = (jax.jit(env.reset), jax.jit(advance))
     return _jit_cache[kind]
 
 
@@ -57,16 +62,12 @@ class _JaxGym(gymnasium.Env):
             raise ValueError(
                 f"invalid action {action!r}; expected an int in [0, {self.action_space.n})"
             )
-        self._key, step_key = jax.random.split(self._key)
-        ts = self._step_fn(step_key, self._state, jnp.int32(action), self.params)
+        self._key, ts = self._step_fn(self._key, self._state, np.int32(action), self.params)
         self._state = ts.state
-        return (
-            self._observation(ts.obs),
-            float(ts.reward),
-            bool(ts.terminated),
-            bool(ts.truncated),
-            {},
+        obs, reward, terminated, truncated = jax.device_get(
+            (ts.obs, ts.reward, ts.terminated, ts.truncated)
         )
+        return self._observation(obs), float(reward), bool(terminated), bool(truncated), {}
 
     def _observation(self, obs: jax.Array) -> np.ndarray:
         return np.asarray(obs, dtype=self.observation_space.dtype)

@@ -33,14 +33,13 @@ class Prior:
             raise ValueError(f"temperature must be > 0, got {self.temperature}")
 
     def log_prob(self, utilities: jax.Array) -> jax.Array:
-        """log p_DT for one observation's utilities ``[num_actions]``, floored at log(1e-10)."""
+        """log p_DT over the last axis of ``[..., num_actions]`` utilities, floored at 1e-10."""
         if self.kind == "softmax":
-            log_p = jax.nn.log_softmax(utilities / self.temperature)
+            log_p = jax.nn.log_softmax(utilities / self.temperature, axis=-1)
         else:
             positive = jnp.maximum(utilities, 0.0)
-            total = jnp.sum(positive)
+            total = jnp.sum(positive, axis=-1, keepdims=True)
             uniform = jnp.full_like(positive, 1.0 / positive.shape[-1])
-            log_p = jnp.log(
-                jnp.where(total > 0, positive / jnp.where(total > 0, total, 1.0), uniform)
-            )
+            safe = jnp.where(total > 0, total, 1.0)
+            log_p = jnp.log(jnp.where(total > 0, positive / safe, uniform))
         return jnp.maximum(log_p, LOG_FLOOR)

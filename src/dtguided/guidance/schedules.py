@@ -7,6 +7,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -38,18 +39,22 @@ class GuidanceSchedule:
         if self.decrement < 0:
             raise ValueError(f"decrement must be >= 0, got {self.decrement}")
 
-    def weight(self, env_steps: jax.Array, minibatches: jax.Array) -> jax.Array:
-        """w after ``env_steps`` environment steps and ``minibatches`` PPO minibatches."""
-        t = env_steps.astype(jnp.float32)
+    def weight(self, env_steps, minibatches):
+        """w after ``env_steps`` environment steps and ``minibatches`` PPO minibatches.
+
+        Pure jnp inside jitted code; plain NumPy for Python numbers (SB3's per-step calls).
+        """
+        xp = jnp if isinstance(env_steps, jax.Array) else np
+        t = xp.asarray(env_steps, dtype=xp.float32)
         if self.kind == "linear":
             w = 1.0 - t / self.steps
         elif self.kind == "exponential":
             w = 0.5 ** (t / self.steps)
         elif self.kind == "constant":
-            w = jnp.full_like(t, self.value)
+            w = xp.full_like(t, self.value)
         else:
-            w = 1.0 - self.decrement * (t + minibatches.astype(jnp.float32))
-        return jnp.clip(w, 0.0, 1.0)
+            w = 1.0 - self.decrement * (t + xp.asarray(minibatches, dtype=xp.float32))
+        return xp.clip(w, 0.0, 1.0).astype(xp.float32)
 
 
 def linear(steps: int = 10_000) -> GuidanceSchedule:

@@ -1,0 +1,1 @@
+"""Benchmarks of the dtguided engine (``python -m benchmarks``); see RESULTS.md."""

@@ -1,0 +1,271 @@
+"""DT-guided PPO for any discrete-action Gymnasium environment, on Stable-Baselines3.
+
+``DTGuidedPPO("MlpPolicy", env, utility=u, temperature=0.5, guidance=linear(10_000))`` is SB3's
+own PPO with two pieces swapped in:
+
+- :class:`DTGuidedPolicy` adds ``w * log p_DT(s)`` to the actor's logits. When it acts (rollout
+  collection, ``predict``) it evaluates the utility on the whole batch of observations at once,
+  with the guidance weight of the current environment step.
+- :class:`GuidedRolloutBuffer` stores that term with each transition and hands it back with the
+  observations at training time, so the PPO ratio measures only the network's change.
+
+The utility is a NumPy or JAX function of a batch of observations ``[B, obs_dim] ->
+[B, num_actions]``; :func:`batched` adapts dtguided's per-observation utilities.
+Needs the optional extra ``dtguided[sb3]`` (install ``torch==2.13.0`` first on CPU machines).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import RolloutBufferSamples
+
+from dtguided.guidance.priors import Prior
+from dtguided.guidance.schedules import GuidanceSchedule, linear
+from dtguided.guidance.utilities import Utility
+
+BatchUtility = Callable[[np.ndarray], Any]
+
+
+class batched:
+    """A dtguided :class:`Utility` (one observation) as a batch function, for SB3.
+
+    Only stateless utilities: SB3's collection has no place for a learned belief.
+    """
+
+    def __init__(self, utility: Utility, env_params: Any = None):
+        if utility.init(env_params) != ():
+            raise ValueError(
+                f"utility {utility.name!r} carries a belief; the SB3 integration takes "
+                "stateless utilities only"
+            )
+        self.utility, self.env_params, self._fn = utility, env_params, None
+        self.__name__ = utility.name
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self._fn is None:
+            self._fn = jax.jit(jax.vmap(lambda o: self.utility((), o, self.env_params)))
+        return np.asarray(self._fn(jnp.asarray(obs)))
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_fn": None}  # a jitted function does not pickle
+
+
+@dataclass
+class Guide:
+    """Utility, prior and schedule: the guidance term for a batch of observations."""
+
+    utility: BatchUtility
+    prior: Prior
+    schedule: GuidanceSchedule
+
+    def __post_init__(self) -> None:
+        self._log_prob: Any = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_log_prob": None}  # a jitted function does not pickle
+
+    def weight(self, env_steps: int, minibatches: int) -> float:
+        return float(self.schedule.weight(env_steps, minibatches))
+
+    def term(self, obs: np.ndarray, num_actions: int, env_steps: int, minibatches: int):
+        """``w * log p_DT`` for ``obs [B, ...]`` as a float32 ``[B, num_actions]`` array."""
+        w = self.weight(env_steps, minibatches)
+        u = np.asarray(self.utility(obs), dtype=np.float32)
+        name = getattr(self.utility, "__name__", repr(self.utility))
+        if u.shape != (obs.shape[0], num_actions):
+            raise ValueError(
+                f"utility {name!r} returned shape {u.shape} for {obs.shape[0]} observations; "
+                f"expected ({obs.shape[0]}, {num_actions})"
+            )
+        if not np.all(np.isfinite(u)):
+            bad = obs[~np.all(np.isfinite(u), axis=-1)][0]
+            raise ValueError(f"utility {name!r} returned non-finite values on observation {bad}")
+        if w == 0.0:
+            return np.zeros_like(u)
+        if self._log_prob is None:
+            self._log_prob = jax.jit(self.prior.log_prob)
+        return (w * np.asarray(self._log_prob(u))).astype(np.float32)
+
+
+class DTGuidedPolicy(ActorCriticPolicy):
+    """SB3's actor-critic MLP with logits ``actor(s) + w * log p_DT(s)``.
+
+    It accepts raw observations (then computes the guidance term itself, with the weight of the
+    current step) or observations with the stored term appended (from the rollout buffer).
+    """
+
+    guide: Guide | None = None
+    env_steps: int = 0
+    minibatches: int = 0
+    last_guidance: np.ndarray | None = None
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, *args, **kw):
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError("DT guidance needs a Discrete action space")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError("DT guidance needs a flat Box observation space")
+        super().__init__(observation_space, action_space, *args, **kw)
+
+    def _split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        raw = self.observation_space.shape[0]
+        actions = int(self.action_space.n)
+        if obs.shape[-1] == raw + actions:
+            return obs[..., :raw], obs[..., raw:].float()
+        if self.guide is None:
+            guidance = np.zeros((obs.shape[0], actions), dtype=np.float32)
+        else:
+            guidance = self.guide.term(
+                obs.detach().cpu().numpy(), actions, self.env_steps, self.minibatches
+            )
+        self.last_guidance = guidance
+        return obs, th.as_tensor(guidance, device=obs.device)
+
+    def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            return self.mlp_extractor(features)
+        pi_features, vf_features = features
+        return (
+            self.mlp_extractor.forward_actor(pi_features),
+            self.mlp_extractor.forward_critic(vf_features),
+        )
+
+    def _distribution(self, latent_pi: th.Tensor, guidance: th.Tensor):
+        logits = self.action_net(latent_pi) + guidance
+        return self.action_dist.proba_distribution(action_logits=logits)
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False):
+        obs, guidance = self._split(obs)
+        latent_pi, latent_vf = self._latents(obs)
+        distribution = self._distribution(latent_pi, guidance)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob
+
+    def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor):
+        obs, guidance = self._split(obs)
+        latent_pi, latent_vf = self._latents(obs)
+        distribution = self._distribution(latent_pi, guidance)
+        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+
+    def get_distribution(self, obs: th.Tensor):
+        obs, guidance = self._split(obs)
+        features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
+        return self._distribution(self.mlp_extractor.forward_actor(features), guidance)
+
+
+class GuidedRolloutBuffer(RolloutBuffer):
+    """A rollout buffer that also keeps each step's guidance term ``[n_envs, num_actions]``."""
+
+    policy: DTGuidedPolicy | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self.guidance = np.zeros((self.buffer_size, self.n_envs, self.action_space.n), np.float32)
+
+    def add(self, obs, action, reward, episode_start, value, log_prob) -> None:
+        if self.policy is not None and self.policy.last_guidance is not None:
+            self.guidance[self.pos] = self.policy.last_guidance
+        super().add(obs, action, reward, episode_start, value, log_prob)
+
+    def get(self, batch_size: int | None = None) -> Generator[RolloutBufferSamples, None, None]:
+        if not self.generator_ready:
+            self.guidance = self.swap_and_flatten(self.guidance)
+        yield from super().get(batch_size)
+
+    def _get_samples(self, batch_inds: np.ndarray, env=None) -> RolloutBufferSamples:
+        samples = super()._get_samples(batch_inds, env)
+        guidance = self.to_torch(self.guidance[batch_inds])
+        observations = th.cat([samples.observations.float(), guidance], dim=-1)
+        return samples._replace(observations=observations)
+
+
+class EpisodeReturns(BaseCallback):
+    """Record each finished episode's return (undiscounted); stop after ``episodes`` if given.
+
+    Counted from the ``episode`` entry that SB3's ``Monitor`` wrapper adds to ``info``.
+    """
+
+    def __init__(self, episodes: int | None = None):
+        super().__init__()
+        self.episodes, self.returns = episodes, []
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if "episode" in info:
+                self.returns.append(float(info["episode"]["r"]))
+        return self.episodes is None or len(self.returns) < self.episodes
+
+
+class DTGuidedPPO(PPO):
+    """SB3's PPO with DT guidance; every other argument is PPO's own."""
+
+    policy_aliases = {"MlpPolicy": DTGuidedPolicy}  # noqa: RUF012 (SB3's class attribute)
+
+    def __init__(
+        self,
+        policy: str | type[DTGuidedPolicy],
+        env: Any,
+        utility: BatchUtility | None = None,
+        temperature: float = 0.5,
+        guidance: GuidanceSchedule | None = None,
+        prior: str = "softmax",
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        self.guide = (
+            None
+            if utility is None
+            else Guide(utility, Prior(prior, temperature), guidance or linear(10_000))
+        )
+        self.guide_minibatches = 0
+        super().__init__(
+            policy,
+            env,
+            rollout_buffer_class=GuidedRolloutBuffer,
+            _init_setup_model=_init_setup_model,
+            **kwargs,
+        )
+
+    @property
+    def num_timesteps(self) -> int:
+        return self._num_timesteps
+
+    @num_timesteps.setter
+    def num_timesteps(self, value: int) -> None:
+        self._num_timesteps = value
+        if getattr(self, "policy", None) is not None:
+            self.policy.env_steps = value
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.rollout_buffer.policy = self.policy
+        self.policy.guide = self.guide
+        self.policy.env_steps = self.num_timesteps
+        self.policy.minibatches = self.guide_minibatches
+
+    def train(self) -> None:
+        super().train()
+        samples = self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs
+        self.guide_minibatches += self.n_epochs * math.ceil(samples / self.batch_size)
+        self.policy.minibatches = self.guide_minibatches
+
+    @property
+    def guidance_weight(self) -> float:
+        """w at the current step (0 without a utility)."""
+        if self.guide is None:
+            return 0.0
+        return self.guide.weight(self.num_timesteps, self.guide_minibatches)

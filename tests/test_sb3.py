@@ -1,0 +1,120 @@
+"""The Stable-Baselines3 integration: the ratio, w = 0, save/load and the cold-start gain."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.monitor import Monitor
+
+import dtguided  # noqa: F401 (registers the ids)
+from dtguided.algos.train import train
+from dtguided.analysis.statistics import bootstrap_mean
+from dtguided.experiments.presets import make_agent
+from dtguided.experiments.problems import make_problem
+from dtguided.guidance import cartpole_utility, constant, linear, maze_utility
+from dtguided.integrations.sb3 import DTGuidedPPO, EpisodeReturns, batched
+
+torch.set_num_threads(1)
+
+
+def _cartpole():
+    return Monitor(gym.make("dtguided/CartPole-v0"))
+
+
+def test_weight_zero_is_sb3s_own_policy():
+    guided = DTGuidedPPO(
+        "MlpPolicy",
+        _cartpole(),
+        utility=batched(cartpole_utility),
+        guidance=constant(0.0),
+        seed=0,
+        device="cpu",
+    )
+    plain = PPO("MlpPolicy", _cartpole(), seed=1, device="cpu")
+    guided.policy.load_state_dict(plain.policy.state_dict())
+    obs = torch.as_tensor(np.random.default_rng(0).normal(0, 0.1, (32, 4)), dtype=torch.float32)
+    actions = torch.as_tensor(np.random.default_rng(1).integers(0, 2, 32))
+    _, ours, _ = guided.policy.evaluate_actions(obs, actions)
+    _, theirs, _ = plain.policy.evaluate_actions(obs, actions)
+    torch.testing.assert_close(ours, theirs)
+
+
+def test_stored_guidance_gives_ratio_one_before_training():
+    model = DTGuidedPPO(
+        "MlpPolicy",
+        _cartpole(),
+        utility=batched(cartpole_utility),
+        n_steps=128,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+    )
+    _, callback = model._setup_learn(128, None)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=128)
+    assert np.abs(model.rollout_buffer.guidance).max() > 0.1
+    for batch in model.rollout_buffer.get(64):
+        _, log_prob, _ = model.policy.evaluate_actions(
+            batch.observations, batch.actions.long().flatten()
+        )
+        torch.testing.assert_close(log_prob, batch.old_log_prob, atol=1e-5, rtol=0)
+
+
+def test_utility_of_the_wrong_shape_is_named():
+    model = DTGuidedPPO(
+        "MlpPolicy", _cartpole(), utility=lambda obs: np.zeros((len(obs), 3)), seed=0, device="cpu"
+    )
+    with pytest.raises(ValueError, match=r"returned shape \(1, 3\).*expected \(1, 2\)"):
+        model.learn(16)
+
+
+def test_save_load_predict(tmp_path):
+    env = gym.make("dtguided/Maze-v0", size=4, maze_seed=1)
+    utility = batched(maze_utility(), env.unwrapped.params)
+    model = DTGuidedPPO(
+        "MlpPolicy",
+        Monitor(env),
+        utility=utility,
+        guidance=linear(1000),
+        n_steps=256,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+    )
+    model.learn(512)
+    obs = np.array([[x, y] for x in range(4) for y in range(4)], dtype=np.int32)
+    before, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model.zip")
+    loaded = DTGuidedPPO.load(tmp_path / "model.zip", device="cpu")
+    after, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(before, after)
+    assert loaded.guidance_weight == model.guidance_weight == pytest.approx(1 - 512 / 1000)
+    loaded.set_env(Monitor(gym.make("dtguided/Maze-v0", size=4, maze_seed=1)))
+    loaded.learn(256)  # training continues after loading
+
+
+def _first_50(model_class, seed, **kwargs) -> float:
+    model = model_class("MlpPolicy", _cartpole(), seed=seed, device="cpu", **kwargs)
+    log = EpisodeReturns(episodes=50)
+    model.learn(20_000, callback=log)
+    return float(np.mean(log.returns[:50]))
+
+
+def test_cold_start_gain_matches_the_jax_engine():
+    seeds = range(5)
+    guided = np.array([_first_50(DTGuidedPPO, s, utility=batched(cartpole_utility)) for s in seeds])
+    plain = np.array([_first_50(PPO, s) for s in seeds])
+    assert guided.mean() - plain.mean() >= 10.0, (guided, plain)
+    problem = make_problem("cartpole")
+    jax_seeds = list(range(20))
+    engine = train(
+        problem.env, make_agent("dt-ppo", problem), jax_seeds, problem.params_for(jax_seeds), 50
+    ).returns.mean(axis=1)
+    # Compatible: the engine's mean lies inside the 99% bootstrap interval of SB3's mean over
+    # its 5 seeds, widened by 3 return points (the two differ in their random streams only).
+    interval = bootstrap_mean(guided, confidence=0.99, resamples=5000)
+    assert interval.low - 3.0 <= engine.mean() <= interval.high + 3.0, (interval, engine.mean())
