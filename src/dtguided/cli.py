@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from dtguided.algos.agents import AGENTS
+from dtguided.algos.train import TrainingError
 from dtguided.experiments.presets import PRESETS
 from dtguided.experiments.problems import ENVS
 
@@ -282,7 +283,11 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
                 )
             bars[name].update(done - bars[name].n)
 
-        run_grid(spec, store, executor, on_cell, progress)
+        try:
+            run_grid(spec, store, executor, on_cell, progress)
+        except TrainingError as error:
+            print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
+            return 1
     paths = write_report(args.out)
     print(f"wrote {', '.join(str(p) for p in paths)} and the figures in {args.out}")
     return 0
@@ -354,9 +359,13 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
-        cell = run_cell(
-            problem.env, agent, seeds, problem.params_for(seeds), args.episodes, progress
-        )
+        try:
+            cell = run_cell(
+                problem.env, agent, seeds, problem.params_for(seeds), args.episodes, progress
+            )
+        except TrainingError as error:
+            print(f"dtguided train: error: {error}", file=sys.stderr)
+            return 1
     result = cell.result
     first, last = phase_means(result.returns)
     window = min(50, args.episodes)

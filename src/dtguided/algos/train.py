@@ -38,6 +38,18 @@ class EpisodeLog(NamedTuple):
     count: jax.Array  # int32: episodes completed so far (may exceed E; later ones not kept)
 
 
+class Health(NamedTuple):
+    """The first env step at which something became non-finite (-1: never), and where."""
+
+    utility_step: jax.Array  # the utility returned NaN or inf
+    utility_obs: jax.Array  # ... on this observation
+    parameters_step: jax.Array  # the weights were non-finite after the update at this step
+
+
+class TrainingError(RuntimeError):
+    """Training hit a non-finite utility or non-finite weights; nothing is trained through."""
+
+
 class RunState(NamedTuple):
     learner: LearnerState
     env_state: Any
@@ -49,6 +61,7 @@ class RunState(NamedTuple):
     episode_return: jax.Array
     episode_length: jax.Array
     log: EpisodeLog
+    health: Health
 
 
 def _empty_log(episodes: int) -> EpisodeLog:
@@ -80,6 +93,7 @@ def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes:
         jnp.float32(0.0),
         zero,
         _empty_log(episodes),
+        Health(jnp.int32(-1), jnp.zeros_like(obs, dtype=jnp.float32), jnp.int32(-1)),
     )
 
 
@@ -101,8 +115,14 @@ def env_step(
     """Act, step the environment, update the belief, log the episode and reset where it ended."""
     key, act_key, step_key, reset_key = jax.random.split(state.key, 4)
     params = state.learner.params
+    health = state.health
     if agent.uses_utility:
         utilities = agent.utility(state.belief, state.obs, env_params)
+        first = (health.utility_step < 0) & ~jnp.all(jnp.isfinite(utilities))
+        health = health._replace(
+            utility_step=jnp.where(first, state.env_steps, health.utility_step),
+            utility_obs=jnp.where(first, state.obs.astype(jnp.float32), health.utility_obs),
+        )
         log_prior = agent.prior.log_prob(utilities)
     if agent.kind == "dt":
         weight = jnp.float32(1.0)
@@ -145,6 +165,7 @@ def env_step(
         jnp.where(done, 0.0, episode_return),
         jnp.where(done, 0, episode_length),
         log,
+        health,
     )
     transition = Transition(
         state.obs, action, log_prob, ts.reward, done, ts.truncated, ts.obs, guidance
@@ -171,10 +192,19 @@ def iteration(state: RunState, env_params: Any, env: Env, agent: AgentConfig) ->
             learner = fper_update(new.learner, batch, update_key, agent.ppo, agent.fper)
         else:
             learner = update(new.learner, batch, update_key, agent.ppo)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(learner)]))
+        health = new.health._replace(
+            parameters_step=jnp.where(
+                (new.health.parameters_step < 0) & ~finite,
+                new.env_steps,
+                new.health.parameters_step,
+            )
+        )
         new = new._replace(
             learner=learner,
             key=key,
             minibatches=new.minibatches + agent.ppo.minibatches_per_update,
+            health=health,
         )
     return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, state)
 
@@ -238,6 +268,23 @@ def _put(tree: Any, index: np.ndarray, part: Any) -> Any:
     return jax.tree.map(lambda x, y: x.at[index].set(y), tree, part)
 
 
+def _check_health(health: Health, seeds: Sequence[int], agent: AgentConfig) -> None:
+    """Raise TrainingError naming the seed, the step and the cause of the first NaN/inf."""
+    utility_steps = np.asarray(health.utility_step)
+    parameter_steps = np.asarray(health.parameters_step)
+    for slot in np.flatnonzero(utility_steps >= 0):
+        obs = np.asarray(health.utility_obs)[slot]
+        raise TrainingError(
+            f"utility {agent.utility.name!r} returned a non-finite value on observation {obs} "
+            f"(run of seed {seeds[slot]}, env step {utility_steps[slot]})"
+        )
+    for slot in np.flatnonzero(parameter_steps >= 0):
+        raise TrainingError(
+            f"non-finite network weights after the PPO update at env step "
+            f"{parameter_steps[slot]} (run of seed {seeds[slot]}); training stopped"
+        )
+
+
 def train(
     env: Env,
     agent: AgentConfig,
@@ -279,6 +326,7 @@ def train(
             programs[len(slots)], seconds = compile_iteration(env, agent, state, params)
             compile_seconds += seconds
         state = programs[len(slots)](state, params)
+        _check_health(state.health, [seeds[run] for run in slots], agent)
         counts[slots] = np.minimum(np.asarray(state.log.count), episodes)
         elapsed = time.perf_counter() - start - compile_seconds
         for run in slots:

@@ -21,14 +21,23 @@ EPISODE_COLUMNS = ("seed", "episode", "return", "length", "weight", "end_step", 
 
 
 def check_output_dir(path: Path) -> None:
-    """Raise ValueError (one line) unless ``path`` is, or can become, a writable folder."""
+    """Raise ValueError (one line) unless ``path`` is, or can become, a writable folder.
+
+    It probes by writing a temporary file, and leaves no new folder behind.
+    """
     if path.exists() and not path.is_dir():
         raise ValueError(f"output folder {str(path)!r} is a file")
-    existing = path
-    while not existing.exists():
-        existing = existing.parent
-    if not os.access(existing, os.W_OK):
-        raise ValueError(f"output folder {str(path)!r} is not writable")
+    created = not path.exists()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as error:
+        raise ValueError(
+            f"output folder {str(path)!r} is not writable ({error.strerror or error})"
+        ) from None
+    finally:
+        if created and path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
 
 
 def versions() -> dict[str, str]:
