@@ -99,3 +99,29 @@ def test_train_writes_episodes_and_run(tmp_path):
     assert all(-1.0 <= float(r["return"]) <= 1.0 for r in rows)
     info = json.loads((out / "run.json").read_text())
     assert info["agent"] == "dt-ppo" and info["maze_size"] == 3 and info["seeds"] == [0, 1]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scale", "huge"], "invalid choice: 'huge'"),
+        (["--preset", "sb3"], "invalid choice: 'sb3'"),
+        (["--sizes", "2,3"], "maze sizes must be in 3..16, got 2"),
+        (["--agents", "ppo,a2c"], "unknown agent 'a2c'"),
+        (["--seeds", "0"], "must be >= 1, got 0"),
+    ],
+)
+def test_reproduce_bad_input_exits_2(args, message, capsys, tmp_path):
+    out = tmp_path / "grid"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["reproduce", *args, "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_tl_ppo_needs_a_maze(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--env", "cartpole", "--agent", "tl-ppo"])
+    assert exit_info.value.code == 2
+    assert "tl-ppo transfers from a 3x3 maze" in capsys.readouterr().err
