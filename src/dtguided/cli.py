@@ -162,10 +162,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument(
         "--executor",
-        choices=("local", "process"),
+        choices=("local", "process", "ray"),
         default="local",
         help="local (default): every job in this process; process: a pool of worker processes, "
-        "one per core (about 1.5x faster on 2 cores, same numbers)",
+        "one per core (about 1.5x faster on 2 cores, same numbers); ray: Ray tasks on a local "
+        "instance or the cluster at --address (pip install 'dtguided[ray]')",
+    )
+    reproduce.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="Ray cluster to join, e.g. auto or ray://host:10001 (default: start a local one)",
+    )
+    reproduce.add_argument(
+        "--retries",
+        type=_nonnegative_int,
+        default=2,
+        metavar="N",
+        help="Ray: times a failed or lost task is run again before it is reported (default 2)",
     )
     reproduce.add_argument(
         "--workers",
@@ -239,7 +252,7 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     from tqdm import tqdm
 
     from dtguided.analysis.report import write_report
-    from dtguided.experiments.executors import ProcessExecutor
+    from dtguided.experiments.executors import GridTaskError, ProcessExecutor, RayExecutor
     from dtguided.experiments.grid import count_cells, run_grid, scale_spec
     from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.store import Store, StoreError
@@ -252,7 +265,15 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
         store = Store(args.out)
     except (ValueError, StoreError) as error:
         parser.error(str(error))
-    executor = ProcessExecutor(args.workers) if args.executor == "process" else None
+    executor = None
+    if args.executor == "process":
+        executor = ProcessExecutor(args.workers)
+    elif args.executor == "ray":
+        try:
+            import ray  # noqa: F401 (checked here for a clear message)
+        except ImportError:
+            parser.error("--executor ray needs Ray: pip install 'dtguided[ray]'")
+        executor = RayExecutor(args.address, args.retries)
     total = count_cells(spec)
     print(
         f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, "
@@ -285,7 +306,7 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
 
         try:
             run_grid(spec, store, executor, on_cell, progress)
-        except TrainingError as error:
+        except (TrainingError, GridTaskError) as error:
             print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
             return 1
     paths = write_report(args.out)

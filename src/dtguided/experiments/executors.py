@@ -6,6 +6,9 @@ which alone writes the results store, so resume and crash safety are the same ev
   with single-threaded XLA. Small batched matmuls do not scale across threads as well as across
   processes: on 2 cores two such workers train about 1.5x faster than one two-threaded process.
   The numbers are identical either way (tested).
+- :class:`RayExecutor`: each task is a Ray task (one CPU, single-threaded XLA) on a local Ray
+  instance or a cluster; failed or lost tasks are retried, then reported, and the other
+  tasks' cells are kept.
 """
 
 from __future__ import annotations
@@ -102,3 +105,68 @@ def _drain(messages, progress: Progress) -> None:
             return
         if progress is not None:
             progress(name, done, total)
+
+
+class GridTaskError(RuntimeError):
+    """Some tasks failed after their retries; the cells of the other tasks were stored."""
+
+    def __init__(self, failures: list[tuple[Task, BaseException]]):
+        self.failures = failures
+        lines = [
+            f"{task.name} {list(task.sizes)}: {type(error).__name__}: {error}"
+            for task, error in failures
+        ]
+        super().__init__(f"{len(failures)} task(s) failed after retries: " + "; ".join(lines))
+
+
+class RayExecutor:
+    """Run tasks as Ray tasks; results come back to the driver, which writes the store.
+
+    ``address``: a cluster to join (``"auto"``, ``"ray://host:10001"``), or None to start a local
+    instance. ``retries``: how often a task that raised or whose worker died is run again.
+    ``function`` is what a task runs (tests replace it to inject failures).
+    """
+
+    def __init__(
+        self,
+        address: str | None = None,
+        retries: int = 2,
+        cpus_per_task: int = 1,
+        function: Callable[[Task], list[CellOutcome]] = execute,
+    ):
+        if retries < 0:
+            raise ValueError(f"retries must be >= 0, got {retries}")
+        self.address, self.retries, self.cpus = address, retries, cpus_per_task
+        self.function = function
+
+    def run(self, tasks: Sequence[Task], progress: Progress) -> Iterator[list[CellOutcome]]:
+        import ray
+
+        if not tasks:
+            return
+        if not ray.is_initialized():
+            ray.init(
+                address=self.address,
+                runtime_env={"env_vars": {"XLA_FLAGS": SINGLE_THREAD_XLA}},
+                include_dashboard=False,
+                log_to_driver=False,
+            )
+        remote = ray.remote(num_cpus=self.cpus, max_retries=self.retries, retry_exceptions=True)(
+            self.function
+        )
+        pending = {remote.remote(task): task for task in tasks}
+        failures: list[tuple[Task, BaseException]] = []
+        while pending:
+            finished, _ = ray.wait(list(pending), num_returns=1)
+            for ref in finished:
+                task = pending.pop(ref)
+                try:
+                    outcomes = ray.get(ref)
+                except Exception as error:  # reported below, after the other tasks finish
+                    failures.append((task, getattr(error, "cause", None) or error))
+                    continue
+                if progress is not None:
+                    progress(task.name, task.spec.episodes, task.spec.episodes)
+                yield outcomes
+        if failures:
+            raise GridTaskError(failures)

@@ -81,6 +81,8 @@ class Store:
         self.file = Path(path) / STORE_NAME
         if read_only and not self.file.exists():
             raise StoreError(f"no results store at {str(self.file)!r}")
+        if not read_only:
+            self.file.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.con = duckdb.connect(str(self.file), read_only=read_only)
         except duckdb.IOException as error:
