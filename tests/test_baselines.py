@@ -109,6 +109,24 @@ def test_il_ppo_beats_ppo_early_on_cartpole(cartpole_imitation):
     assert il.mean() - base.mean() >= 20, (il.mean(), base.mean())
 
 
+def test_expert_rollouts_act_with_the_expert(shortest_paths):
+    from dataclasses import replace
+
+    from dtguided.algos.imitation import shortest_path_table, table_expert
+    from dtguided.algos.train import stack_runs
+
+    env = Maze(5)
+    params = [env.params(5, s) for s in (0, 1)]
+    agent = replace(
+        make_agent("il-ppo", make_problem("maze", 5), "original-code"), behaviour=table_expert
+    )
+    tables = stack_runs([jnp.asarray(shortest_path_table(p)) for p in params])
+    result = train(env, agent, [0, 1], params, 4, expert=tables)
+    for run, p in enumerate(params):
+        path = shortest_paths(np.asarray(p.openings))[(4, 4)]
+        assert list(result.lengths[run]) == [len(path)] * 4
+
+
 def _diff(a: AgentConfig, b: AgentConfig) -> set[str]:
     def flat(agent):
         return {
@@ -116,6 +134,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> set[str]:
             "prior": agent.prior,
             "schedule": agent.schedule,
             "dt_action": agent.dt_action,
+            "imitation": agent.imitation,
             **{f"ppo.{k}": v for k, v in vars(agent.ppo).items()},
             **{f"fper.{k}": v for k, v in vars(agent.fper).items()},
         }
@@ -130,7 +149,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> set[str]:
         ("cartpole", "ppo", {"ppo.bootstrap_truncation"}),
         ("cartpole", "dt-ppo", {"ppo.bootstrap_truncation", "schedule"}),
         ("cartpole", "dt", {"dt_action"}),
-        ("cartpole", "il-ppo", {"ppo.bootstrap_truncation"}),
+        ("cartpole", "il-ppo", {"ppo.bootstrap_truncation", "imitation"}),
         ("maze", "dt-ppo", {"ppo.bootstrap_truncation", "schedule", "utility", "prior"}),
         ("maze", "dt", {"utility"}),
         ("maze", "tl-ppo", {"ppo.bootstrap_truncation"}),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 from dtguided.algos.fper import FPERConfig
 from dtguided.algos.ppo import PPOConfig
@@ -33,6 +35,11 @@ class AgentConfig:
     dt_action: DTAction = "sample"
     ppo: PPOConfig = field(default_factory=PPOConfig)
     fper: FPERConfig = field(default_factory=FPERConfig)
+    #: IL PPO's warm start: ``clone`` (behaviour cloning) or ``expert-rollouts`` (PPO updates
+    #: on rollouts in which the expert acts: the authors' code).
+    imitation: str = "clone"
+    #: ``behaviour(expert_data, obs) -> action`` acts instead of the policy (set by IL PPO).
+    behaviour: Callable[[Any, Any], Any] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in AGENTS:
@@ -40,6 +47,10 @@ class AgentConfig:
         if self.dt_action not in ("sample", "argmax"):
             raise ValueError(
                 f"unknown DT action rule {self.dt_action!r}; expected sample or argmax"
+            )
+        if self.imitation not in ("clone", "expert-rollouts"):
+            raise ValueError(
+                f"unknown imitation {self.imitation!r}; expected clone or expert-rollouts"
             )
         if self.uses_utility and self.utility is None:
             raise ValueError(f"agent {self.kind!r} needs a utility")
@@ -54,6 +65,7 @@ class AgentConfig:
             "dt_action": self.dt_action,
             "ppo": asdict(self.ppo),
             "fper": asdict(self.fper),
+            "imitation": self.imitation,
         }
 
     @property

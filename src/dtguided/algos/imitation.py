@@ -14,7 +14,7 @@ import json
 import os
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -231,7 +231,12 @@ def train_imitation(
     episodes: int,
     progress: Callable[[int, int], None] | None = None,
 ) -> ImitationResult:
-    """Demonstrate, clone, then train with PPO from the cloned weights."""
+    """Warm-start from the expert, then train with PPO from the warm weights.
+
+    ``agent.imitation == "clone"``: behaviour cloning on ``DEMO_EPISODES`` demonstrations.
+    ``"expert-rollouts"`` (the authors' code): ``DEMO_EPISODES`` episodes in which the expert
+    acts while PPO updates the learner on those rollouts; agreement is then not measured (NaN).
+    """
     config = agent.ppo
     if isinstance(env, Maze):
         expert, data = table_expert, [jnp.asarray(shortest_path_table(p)) for p in env_params]
@@ -242,6 +247,17 @@ def train_imitation(
         steps = DEMO_EPISODES * int(env_params[0].max_steps)
     else:
         raise ValueError(f"il-ppo has no expert for env {env.name!r}")
+    if agent.imitation == "expert-rollouts":
+        warm = train(
+            env,
+            replace(agent, behaviour=expert),
+            seeds,
+            env_params,
+            DEMO_EPISODES,
+            expert=stack_runs(data),
+        )
+        target = train(env, agent, seeds, env_params, episodes, progress, initial=warm.learners)
+        return ImitationResult(target, np.full(len(seeds), np.nan), warm.env_steps)
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), _DEMO_STREAM) for s in seeds])
     learners = stack_runs(
         [

@@ -62,6 +62,7 @@ class RunState(NamedTuple):
     episode_length: jax.Array
     log: EpisodeLog
     health: Health
+    expert: Any  # the data of the expert that acts instead of the policy, or ()
 
 
 def _empty_log(episodes: int) -> EpisodeLog:
@@ -94,6 +95,7 @@ def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes:
         zero,
         _empty_log(episodes),
         Health(jnp.int32(-1), jnp.zeros_like(obs, dtype=jnp.float32), jnp.int32(-1)),
+        (),
     )
 
 
@@ -136,7 +138,10 @@ def env_step(
         )
         guidance = weight * log_prior if agent.kind == "dt-ppo" else jnp.zeros(env.num_actions)
         logits = actor_logits(params, state.obs) + guidance
-    action = jax.random.categorical(act_key, logits)
+    if agent.behaviour is None:
+        action = jax.random.categorical(act_key, logits)
+    else:  # an expert acts; PPO learns from its actions (the authors' IL PPO)
+        action = agent.behaviour(state.expert, state.obs)
     log_prob = jax.nn.log_softmax(logits)[action]
 
     ts = env.step(step_key, state.env_state, action, env_params)
@@ -166,6 +171,7 @@ def env_step(
         jnp.where(done, 0, episode_length),
         log,
         health,
+        state.expert,
     )
     transition = Transition(
         state.obs, action, log_prob, ts.reward, done, ts.truncated, ts.obs, guidance
@@ -293,12 +299,14 @@ def train(
     episodes: int,
     progress: Callable[[int, int], None] | None = None,
     initial: LearnerState | None = None,
+    expert: Any = (),
 ) -> TrainResult:
     """Train one run per seed until each has completed ``episodes`` episodes.
 
     ``env_params[i]`` configures run i (e.g. its maze); ``progress(done, total)`` is called
     between iterations with the episodes completed by the slowest run. ``initial`` (stacked
     over runs) starts each run from given weights and optimiser state instead of a fresh init.
+    ``expert`` (stacked over runs) is the data of ``agent.behaviour``, the expert that acts.
     Finished runs are frozen, and dropped from the batch once half of it has finished.
     """
     if episodes < 1:
@@ -313,6 +321,7 @@ def train(
     everything = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
     if initial is not None:
         everything = everything._replace(learner=initial)  # the batch in flight is a copy
+    everything = everything._replace(expert=expert)
     slots = np.arange(len(seeds))  # the run held by each slot of the batch in flight
     state, params = _take(everything, slots), all_params
     programs: dict[int, Any] = {}

@@ -33,6 +33,7 @@ def make_agent(kind: str, problem: Problem, preset: str = "paper") -> AgentConfi
     dt_action = "sample"
     ppo = PPOConfig(n_epochs=SE_EPOCHS) if kind == "se-ppo" else PPOConfig()
     fper = FPERConfig()
+    imitation = "clone"
     if original:
         if kind != "dt":
             ppo = replace(ppo, bootstrap_truncation=False)
@@ -44,6 +45,8 @@ def make_agent(kind: str, problem: Problem, preset: str = "paper") -> AgentConfi
             utility = maze_utility("manhattan", 0.001, walls="learned")
         if maze and kind == "dt-ppo":
             prior = Prior("linear")
+        if kind == "il-ppo":
+            imitation = "expert-rollouts"
         if not maze and kind == "dt":
             dt_action = "argmax"  # a min-max normalised utility over two actions
     return AgentConfig(
@@ -54,4 +57,5 @@ def make_agent(kind: str, problem: Problem, preset: str = "paper") -> AgentConfi
         dt_action=dt_action,
         ppo=ppo,
         fper=fper,
+        imitation=imitation,
     )

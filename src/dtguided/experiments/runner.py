@@ -53,7 +53,7 @@ def run_cell(
         return CellResult(
             imitation.target,
             imitation.demo_steps,
-            notes={"agreement": imitation.agreement.tolist()},
+            notes={"agreement": [None if np.isnan(a) else float(a) for a in imitation.agreement]},
         )
     result = train(env, agent, seeds, env_params, episodes, progress)
     return CellResult(result, np.zeros(len(seeds), dtype=np.int64))
