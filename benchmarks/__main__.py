@@ -60,6 +60,32 @@ def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -
     }
 
 
+def _worker_rate(args: tuple[str, int, int, int]) -> dict:
+    kind, seeds, iterations, repeats = args
+    return engine_rate(make_problem("cartpole"), kind, seeds, iterations, repeats)
+
+
+def process_rate(kind: str, seeds: int, iterations: int, repeats: int) -> dict:
+    """The same work split over one single-threaded, core-pinned process per core (as
+    ``--executor process`` runs grid jobs): aggregate env steps/s of the workers together."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dtguided.experiments.executors import available_cores, pin_worker
+
+    cores = available_cores()
+    context = multiprocessing.get_context("spawn")
+    share = max(1, seeds // len(cores))
+    with ProcessPoolExecutor(
+        len(cores),
+        mp_context=context,
+        initializer=pin_worker,
+        initargs=(cores, context.Value("i", 0), context.Queue()),
+    ) as pool:
+        rates = list(pool.map(_worker_rate, [(kind, share, iterations, repeats)] * len(cores)))
+    return {"steps_per_s": sum(r["steps_per_s"] for r in rates)}
+
+
 def sb3_rate(steps: int) -> dict | None:
     """Stable-Baselines3 PPO (defaults, one env) on gymnasium's CartPole, gravity 9.81, cap 100."""
     try:
@@ -138,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
         f"engine PPO, cart pole, {seeds_main} seeds",
         f"{many['steps_per_s']:,.0f} steps/s "
         f"({many['with_compile_steps_per_s']:,.0f} with compile)",
+    )
+    split = process_rate("ppo", seeds_main, iterations, repeats)
+    note(
+        f"engine PPO, cart pole, {seeds_main} seeds over one single-threaded process per core",
+        f"{split['steps_per_s']:,.0f} steps/s ({split['steps_per_s'] / many['steps_per_s']:.2f}x "
+        "one multi-threaded process)",
     )
     sb3 = sb3_rate(512 if tiny else 2048 * iterations)
     if sb3 is None:

@@ -52,14 +52,17 @@ def test_cartpole_utility_is_paper_eq1():
 
 def test_maze_utility_known_walls_euclidean():
     params = _corridor_maze()
-    u = maze_utility()((), jnp.array([0, 0]), params)
+    utility = maze_utility()
+    table = utility.init(params)  # known walls: U of every cell, computed once
+    u = utility(table, jnp.array([0, 0]), params)
     np.testing.assert_allclose(u, [0, 1 / math.sqrt(5), 1 / math.sqrt(5), 0], rtol=1e-6)
-    u = maze_utility()((), jnp.array([2, 1]), params)  # south is the exit
+    u = utility(table, jnp.array([2, 1]), params)  # south is the exit
     np.testing.assert_allclose(u, [1 / 2, EXIT_UTILITY, 0, 0], rtol=1e-6)
 
 
 def test_maze_utility_manhattan_with_offset():
-    u = maze_utility("manhattan", 0.001)((), jnp.array([0, 0]), _corridor_maze())
+    utility, params = maze_utility("manhattan", 0.001), _corridor_maze()
+    u = utility(utility.init(params), jnp.array([0, 0]), params)
     np.testing.assert_allclose(u, [0, 1 / 3.001, 1 / 3.001, 0], rtol=1e-6)
 
 

@@ -182,8 +182,9 @@ def _verdict(phase: str, gains, claimed: float) -> str:
     elif best.low > claimed:
         finding = f"our interval lies above the paper's 'up to {claimed:.0%}': reproduced"
     else:
-        finding = (f"our interval contains the paper's 'up to {claimed:.0%}': consistent, "
-                   "not rejected")
+        finding = (
+            f"our interval contains the paper's 'up to {claimed:.0%}': consistent, not rejected"
+        )
     return f"{phase}: the largest gain is {_pct(best)} ({problem}); {finding}."
 
 

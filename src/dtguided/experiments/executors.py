@@ -41,7 +41,7 @@ class InProcessExecutor:
 _worker_progress: multiprocessing.Queue | None = None
 
 
-def _init_worker(cores: list[int], counter, messages) -> None:
+def pin_worker(cores: list[int], counter, messages) -> None:
     """Pin this worker to its own core and make XLA single-threaded, before JAX starts."""
     global _worker_progress
     _worker_progress = messages
@@ -85,7 +85,7 @@ class ProcessExecutor:
         with ProcessPoolExecutor(
             min(self.workers, len(tasks)),
             mp_context=context,
-            initializer=_init_worker,
+            initializer=pin_worker,
             initargs=(self.cores, counter, messages),
         ) as pool:
             pending = {pool.submit(_run_in_worker, task) for task in tasks}

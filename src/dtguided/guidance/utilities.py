@@ -125,13 +125,21 @@ def maze_utility(
         return jnp.all((target >= 0) & (target < size), axis=-1)
 
     if walls == "known":
+        # Known walls make U a fixed function of the cell: computed for every cell once per
+        # run (the "belief" is that table) and looked up at each step.
+        def table(params: MazeParams) -> jax.Array:
+            side = params.openings.shape[0]
+            cells = jnp.stack(jnp.meshgrid(jnp.arange(side), jnp.arange(side)), -1)  # [y, x]
+            return jax.vmap(
+                jax.vmap(lambda pos: values(pos, params.openings[pos[1], pos[0]], params.size))
+            )(cells)
 
-        def known(belief: Belief, obs: jax.Array, params: MazeParams) -> jax.Array:
-            del belief
+        def known(belief: jax.Array, obs: jax.Array, params: MazeParams) -> jax.Array:
+            del params
             pos = obs.astype(jnp.int32)
-            return values(pos, params.openings[pos[1], pos[0]], params.size)
+            return belief[pos[1], pos[0]]
 
-        return Utility(f"maze-{distance}", known)
+        return Utility(f"maze-{distance}", known, init=table)
 
     def learned(belief: jax.Array, obs: jax.Array, params: MazeParams) -> jax.Array:
         pos = obs.astype(jnp.int32)

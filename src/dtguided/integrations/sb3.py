@@ -34,7 +34,7 @@ from stable_baselines3.common.type_aliases import RolloutBufferSamples
 
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import GuidanceSchedule, linear
-from dtguided.guidance.utilities import Utility
+from dtguided.guidance.utilities import Utility, _keep_belief
 
 BatchUtility = Callable[[np.ndarray], Any]
 
@@ -42,21 +42,23 @@ BatchUtility = Callable[[np.ndarray], Any]
 class batched:
     """A dtguided :class:`Utility` (one observation) as a batch function, for SB3.
 
-    Only stateless utilities: SB3's collection has no place for a learned belief.
+    Utilities whose belief is learned from experience are refused: SB3's collection has no
+    place to carry it. A fixed belief (such as the known-walls maze table) is built once.
     """
 
     def __init__(self, utility: Utility, env_params: Any = None):
-        if utility.init(env_params) != ():
+        if utility.update is not _keep_belief:
             raise ValueError(
-                f"utility {utility.name!r} carries a belief; the SB3 integration takes "
-                "stateless utilities only"
+                f"utility {utility.name!r} learns a belief; the SB3 integration takes "
+                "utilities without a learned belief only"
             )
         self.utility, self.env_params, self._fn = utility, env_params, None
         self.__name__ = utility.name
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         if self._fn is None:
-            self._fn = jax.jit(jax.vmap(lambda o: self.utility((), o, self.env_params)))
+            belief = self.utility.init(self.env_params)
+            self._fn = jax.jit(jax.vmap(lambda o: self.utility(belief, o, self.env_params)))
         return np.asarray(self._fn(jnp.asarray(obs)))
 
     def __getstate__(self) -> dict:
