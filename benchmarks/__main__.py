@@ -39,7 +39,8 @@ def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -
     """Env steps/s of ``iterations`` compiled iterations over ``seeds`` runs (compile apart)."""
     agent = make_agent(kind, problem)
     params = stack_runs(problem.params_for(range(seeds)))
-    states = [init_run(s, problem.env, problem.params(s), agent, 10**6) for s in range(seeds)]
+    # Room for 10,000 episodes per run: a finished run is frozen, and should not be here.
+    states = [init_run(s, problem.env, problem.params(s), agent, 10_000) for s in range(seeds)]
     state = stack_runs(states)
     compiled, compile_seconds = compile_iteration(problem.env, agent, state, params)
     holder = {"state": compiled(state, params)}
