@@ -49,9 +49,12 @@ def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -
             holder["state"] = compiled(holder["state"], params)
         jax.block_until_ready(holder["state"])
 
+    began = time.time()
     seconds = best_of(run, repeats)
+    ended = time.time()
     steps = iterations * agent.ppo.n_steps * seeds
     return {
+        "span": (began, ended, repeats * steps),
         "steps_per_s": steps / seconds,
         "seconds": seconds,
         "steps": steps,
@@ -83,7 +86,11 @@ def process_rate(kind: str, seeds: int, iterations: int, repeats: int) -> dict:
         initargs=(cores, context.Value("i", 0), context.Queue()),
     ) as pool:
         rates = list(pool.map(_worker_rate, [(kind, share, iterations, repeats)] * len(cores)))
-    return {"steps_per_s": sum(r["steps_per_s"] for r in rates)}
+    # Conservative: all workers' timed steps over the wall-clock span from the first start to
+    # the last end (any time one worker ran alone counts against the total).
+    start = min(r["span"][0] for r in rates)
+    end = max(r["span"][1] for r in rates)
+    return {"steps_per_s": sum(r["span"][2] for r in rates) / (end - start)}
 
 
 def sb3_rate(steps: int) -> dict | None:
