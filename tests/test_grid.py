@@ -74,8 +74,8 @@ def test_rerun_skips_finished_cells(tiny_grid):
     pd.testing.assert_frame_equal(before, _stored(tiny_grid))
 
 
-def test_resume_after_sigkill_gives_the_uninterrupted_rows(tiny_grid, tmp_path):
-    out = tmp_path / "killed"
+def _run_and_kill_after(out: Path, cells: int) -> None:
+    """Start the tiny grid and SIGKILL it once ``cells`` more cells have been stored."""
     process = subprocess.Popen(
         [sys.executable, "-m", "dtguided.cli", "reproduce", *TINY, "--out", str(out)],
         stdout=subprocess.PIPE,
@@ -85,14 +85,22 @@ def test_resume_after_sigkill_gives_the_uninterrupted_rows(tiny_grid, tmp_path):
     stored = 0
     for line in process.stdout:
         stored += line.startswith("stored:")
-        if stored == 4:  # past cart pole and into the maze jobs
+        if stored == cells:
             os.kill(process.pid, signal.SIGKILL)
             break
     process.wait()
     assert process.returncode == -signal.SIGKILL
-    partial = _stored(out)
-    assert 0 < len(partial) < 3 * 3 * 2 * 20
-    assert len(partial) % 40 == 0  # only whole cells are ever visible
+
+
+def test_resume_after_sigkills_gives_the_uninterrupted_rows(tiny_grid, tmp_path):
+    out = tmp_path / "killed"
+    total = 3 * 3 * 2 * 20
+    seen = 0
+    for cells in (1, 3, 2):  # three kills at different points along the grid
+        _run_and_kill_after(out, cells)
+        rows = len(_stored(out))
+        assert seen < rows < total and rows % 40 == 0  # only whole cells are ever visible
+        seen = rows
     assert _reproduce(out).returncode == 0
     pd.testing.assert_frame_equal(_stored(out), _stored(tiny_grid))
 
