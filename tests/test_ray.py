@@ -16,6 +16,51 @@ from dtguided.experiments.store import Store  # noqa: E402
 SPEC = GridSpec(seeds=(0, 1), episodes=10, sizes=(3, 4), agents=("dt", "ppo"))
 
 
+def test_grid_on_a_cluster_address_gives_the_local_numbers(tmp_path):
+    """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI.
+
+    First in this file: ``ray stop`` must not meet the local instance of the tests below.
+    """
+    import subprocess
+    import sys
+
+    tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3", "--agents", "dt,ppo"]
+    cli = [sys.executable, "-m", "dtguided.cli", "reproduce", *tiny]
+    subprocess.run(
+        [
+            "ray",
+            "start",
+            "--head",
+            "--port",
+            "6390",
+            "--num-cpus",
+            "2",
+            "--disable-usage-stats",
+            "--include-dashboard=false",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    try:
+        subprocess.run(
+            [
+                *cli,
+                "--executor",
+                "ray",
+                "--address",
+                "127.0.0.1:6390",
+                "--out",
+                str(tmp_path / "cluster"),
+            ],
+            check=True,
+            capture_output=True,
+        )
+    finally:
+        subprocess.run(["ray", "stop"], capture_output=True)
+    subprocess.run([*cli, "--out", str(tmp_path / "local")], check=True, capture_output=True)
+    pd.testing.assert_frame_equal(_stored(tmp_path / "cluster"), _stored(tmp_path / "local"))
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
