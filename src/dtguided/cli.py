@@ -327,12 +327,11 @@ def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.store import Store, StoreError
 
     try:
-        check = Path(args.dir)
-        if check.exists() and not check.is_dir():
-            raise ValueError(f"export folder {str(check)!r} is a file")
+        check_output_dir(args.dir)
         with Store(args.store, read_only=True) as store:
             path = store.export(args.dir, args.format)
     except (ValueError, StoreError) as error:

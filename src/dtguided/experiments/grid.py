@@ -171,16 +171,17 @@ def execute(
     outcomes = []
     for i, size in enumerate(task.sizes):
         runs = slice(i * n, (i + 1) * n)
-        share = int(result.env_steps[runs].sum()) / total_steps
+        part = result.take(range(i * n, (i + 1) * n))
+        share = int(part.env_steps.sum()) / total_steps
         outcomes.append(
             CellOutcome(
                 cell_key(job, spec, size),
-                result.returns[runs],
-                result.lengths[runs],
-                result.weights[runs],
-                result.end_steps[runs],
-                result.wall_times[runs],
-                result.env_steps[runs],
+                part.returns,
+                part.lengths,
+                part.weights,
+                part.end_steps,
+                part.wall_times,
+                part.env_steps,
                 cell.pretrain_steps[runs],
                 wall * share,
                 result.compile_seconds,
