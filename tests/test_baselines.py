@@ -101,6 +101,14 @@ def test_behaviour_cloning_agrees_with_the_expert(cartpole_imitation):
     assert np.all(cartpole_imitation.agreement >= 0.95), cartpole_imitation.agreement
 
 
+def test_il_ppo_reports_its_warm_start_cost(cartpole_imitation):
+    from dtguided.algos.imitation import DEMO_EPISODES
+
+    # Demonstrations are whole expert episodes (the expert balances to the cap of 100 steps).
+    assert np.all(cartpole_imitation.demo_steps == DEMO_EPISODES * 100)
+    assert cartpole_imitation.pretrain_seconds > 0
+
+
 def test_il_ppo_beats_ppo_early_on_cartpole(cartpole_imitation):
     problem = make_problem("cartpole")
     ppo = train(problem.env, AgentConfig("ppo"), SEEDS, problem.params_for(SEEDS), 50)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -221,6 +222,7 @@ class ImitationResult:
     target: TrainResult  # the PPO episodes after cloning: these count in the results
     agreement: np.ndarray  # [runs]: the clone's agreement with its expert on the demos
     demo_steps: np.ndarray  # [runs]: environment steps spent on demonstrations
+    pretrain_seconds: float  # expert (training or cache), demonstrations and cloning
 
 
 def train_imitation(
@@ -238,6 +240,7 @@ def train_imitation(
     acts while PPO updates the learner on those rollouts; agreement is then not measured (NaN).
     """
     config = agent.ppo
+    start = time.perf_counter()
     if isinstance(env, Maze):
         expert, data = table_expert, [jnp.asarray(shortest_path_table(p)) for p in env_params]
         steps = DEMO_EPISODES * env.max_size**2
@@ -256,8 +259,9 @@ def train_imitation(
             DEMO_EPISODES,
             expert=stack_runs(data),
         )
+        seconds = time.perf_counter() - start
         target = train(env, agent, seeds, env_params, episodes, progress, initial=warm.learners)
-        return ImitationResult(target, np.full(len(seeds), np.nan), warm.env_steps)
+        return ImitationResult(target, np.full(len(seeds), np.nan), warm.env_steps, seconds)
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), _DEMO_STREAM) for s in seeds])
     learners = stack_runs(
         [
@@ -281,5 +285,7 @@ def train_imitation(
         return jax.vmap(one)(keys, data, stacked_params, learners)
 
     learners, agree, demo_steps = prepare(keys, stack_runs(data), stacked_params, learners)
+    learners = jax.block_until_ready(learners)
+    seconds = time.perf_counter() - start
     target = train(env, agent, seeds, env_params, episodes, progress, initial=learners)
-    return ImitationResult(target, np.asarray(agree), np.asarray(demo_steps))
+    return ImitationResult(target, np.asarray(agree), np.asarray(demo_steps), seconds)

@@ -20,7 +20,7 @@ from dtguided.experiments.problems import Problem
 class CellResult:
     result: TrainResult  # the episodes that count
     pretrain_steps: np.ndarray  # [runs]: env steps spent before those episodes (TL, IL)
-    pretrain_seconds: float = 0.0
+    pretrain_seconds: float = 0.0  # the cost of pretrain_steps (TL) or the warm start (IL)
     notes: dict = field(default_factory=dict)
 
 
@@ -53,6 +53,7 @@ def run_cell(
         return CellResult(
             imitation.target,
             imitation.demo_steps,
+            imitation.pretrain_seconds,
             notes={"agreement": [None if np.isnan(a) else float(a) for a in imitation.agreement]},
         )
     result = train(env, agent, seeds, env_params, episodes, progress)
