@@ -15,7 +15,7 @@ from pathlib import Path
 
 import jax
 
-from dtguided.algos.train import compile_iteration, init_run, stack_runs
+from dtguided.algos.train import compile_iteration, init_runs, stack_runs
 from dtguided.experiments.grid import GridSpec, run_grid
 from dtguided.experiments.output import versions
 from dtguided.experiments.presets import make_agent
@@ -25,41 +25,50 @@ from dtguided.experiments.store import Store
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
 
-def best_of(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
+class Program:
+    """Compiled iterations of one agent over ``seeds`` runs, ready to be timed."""
+
+    def __init__(self, problem, kind: str, seeds: int) -> None:
+        agent = make_agent(kind, problem)
+        self.params = stack_runs(problem.params_for(range(seeds)))
+        # Room for 10,000 episodes per run: a finished run is frozen, and should not be here.
+        state = init_runs(range(seeds), problem.env, self.params, agent, 10_000)
+        self.compiled, self.compile_s = compile_iteration(problem.env, agent, state, self.params)
+        self.state = jax.block_until_ready(self.compiled(state, self.params))
+        self.steps_per_iteration = agent.ppo.n_steps * seeds
+
+    def seconds(self, iterations: int) -> float:
         start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
+        for _ in range(iterations):
+            self.state = self.compiled(self.state, self.params)
+        jax.block_until_ready(self.state)
+        return time.perf_counter() - start
+
+
+def interleaved(programs: list[Program], iterations: int, repeats: int) -> list[float]:
+    """Best-of-``repeats`` seconds of each program, the repetitions taken in turn (A B A B ...),
+    so a slow spell of the machine falls on all of them alike."""
+    best = [float("inf")] * len(programs)
+    for _ in range(repeats):
+        for i, program in enumerate(programs):
+            best[i] = min(best[i], program.seconds(iterations))
+    return best
 
 
 def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -> dict:
     """Env steps/s of ``iterations`` compiled iterations over ``seeds`` runs (compile apart)."""
-    agent = make_agent(kind, problem)
-    params = stack_runs(problem.params_for(range(seeds)))
-    # Room for 10,000 episodes per run: a finished run is frozen, and should not be here.
-    states = [init_run(s, problem.env, problem.params(s), agent, 10_000) for s in range(seeds)]
-    state = stack_runs(states)
-    compiled, compile_seconds = compile_iteration(problem.env, agent, state, params)
-    holder = {"state": compiled(state, params)}
-
-    def run() -> None:
-        for _ in range(iterations):
-            holder["state"] = compiled(holder["state"], params)
-        jax.block_until_ready(holder["state"])
-
+    program = Program(problem, kind, seeds)
     began = time.time()
-    seconds = best_of(run, repeats)
+    seconds = interleaved([program], iterations, repeats)[0]
     ended = time.time()
-    steps = iterations * agent.ppo.n_steps * seeds
+    steps = iterations * program.steps_per_iteration
     return {
         "span": (began, ended, repeats * steps),
         "steps_per_s": steps / seconds,
         "seconds": seconds,
         "steps": steps,
-        "compile_s": compile_seconds,
-        "with_compile_steps_per_s": steps / (seconds + compile_seconds),
+        "compile_s": program.compile_s,
+        "with_compile_steps_per_s": steps / (seconds + program.compile_s),
     }
 
 
@@ -93,26 +102,32 @@ def process_rate(kind: str, seeds: int, iterations: int, repeats: int) -> dict:
     return {"steps_per_s": sum(r["span"][2] for r in rates) / (end - start)}
 
 
-def sb3_rate(steps: int) -> dict | None:
-    """Stable-Baselines3 PPO (defaults, one env) on gymnasium's CartPole, gravity 9.81, cap 100."""
-    try:
+class SB3Program:
+    """Stable-Baselines3 PPO (defaults, one env) on gymnasium's CartPole, gravity 9.81, cap 100,
+    timed like :class:`Program`: one iteration is one 2048-step rollout and its update."""
+
+    def __init__(self) -> None:
         import gymnasium as gym
         import torch
         from stable_baselines3 import PPO
-    except ImportError:
-        return None
-    torch.set_num_threads(1)
 
-    def make():
+        torch.set_num_threads(1)
         env = gym.make("CartPole-v1", max_episode_steps=100)
         env.unwrapped.gravity = 9.81
-        return env
+        self.model = PPO("MlpPolicy", env, seed=0, device="cpu")
+        self.steps_per_iteration = self.model.n_steps
 
-    start = time.perf_counter()
-    model = PPO("MlpPolicy", make(), seed=0, device="cpu")
-    setup = time.perf_counter() - start
-    seconds = best_of(lambda: model.learn(steps, reset_num_timesteps=True), 1)
-    return {"steps_per_s": steps / seconds, "seconds": seconds, "setup_s": setup}
+    def seconds(self, iterations: int) -> float:
+        start = time.perf_counter()
+        self.model.learn(iterations * self.steps_per_iteration, reset_num_timesteps=True)
+        return time.perf_counter() - start
+
+
+def sb3_program() -> SB3Program | None:
+    try:
+        return SB3Program()
+    except ImportError:
+        return None
 
 
 def grid_cost(spec: GridSpec) -> dict:
@@ -160,42 +175,48 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {value}", flush=True)
 
     seeds_main = 4 if tiny else 100
-    one = engine_rate(cart, "ppo", 1, iterations, repeats)
-    many = engine_rate(cart, "ppo", seeds_main, iterations, repeats)
+    one, many, sb3 = Program(cart, "ppo", 1), Program(cart, "ppo", seeds_main), sb3_program()
+    timed = [one, many] if sb3 is None else [one, many, sb3]
+    seconds = interleaved(timed, iterations, repeats)
+    steps = [iterations * program.steps_per_iteration for program in timed]
+    rates = [n / t for n, t in zip(steps, seconds, strict=True)]
+    with_compile = [steps[i] / (seconds[i] + p.compile_s) for i, p in enumerate((one, many))]
     note(
         "engine PPO, cart pole, 1 seed",
-        f"{one['steps_per_s']:,.0f} steps/s "
-        f"({one['with_compile_steps_per_s']:,.0f} with compile, compile {one['compile_s']:.1f} s)",
+        f"{rates[0]:,.0f} steps/s "
+        f"({with_compile[0]:,.0f} with compile, compile {one.compile_s:.1f} s)",
     )
     note(
         f"engine PPO, cart pole, {seeds_main} seeds",
-        f"{many['steps_per_s']:,.0f} steps/s "
-        f"({many['with_compile_steps_per_s']:,.0f} with compile)",
+        f"{rates[1]:,.0f} steps/s ({with_compile[1]:,.0f} with compile)",
     )
     split = process_rate("ppo", seeds_main, iterations, repeats)
     note(
         f"engine PPO, cart pole, {seeds_main} seeds over one single-threaded process per core",
-        f"{split['steps_per_s']:,.0f} steps/s ({split['steps_per_s'] / many['steps_per_s']:.2f}x "
+        f"{split['steps_per_s']:,.0f} steps/s ({split['steps_per_s'] / rates[1]:.2f}x "
         "one multi-threaded process)",
     )
-    sb3 = sb3_rate(512 if tiny else 2048 * iterations)
     if sb3 is None:
         note("Stable-Baselines3 PPO", "not installed (pip install torch==2.13.0 stable-baselines3)")
     else:
-        note("Stable-Baselines3 PPO, 1 run", f"{sb3['steps_per_s']:,.0f} steps/s")
-        note("ratio engine 1 seed / SB3", f"{one['steps_per_s'] / sb3['steps_per_s']:.1f}x")
+        note("Stable-Baselines3 PPO, 1 run", f"{rates[2]:,.0f} steps/s")
+        note("ratio engine 1 seed / SB3", f"{rates[0] / rates[2]:.1f}x")
+        note(f"ratio engine {seeds_main} seeds / SB3", f"{rates[1] / rates[2]:.1f}x")
         note(
-            f"ratio engine {seeds_main} seeds / SB3",
-            f"{many['steps_per_s'] / sb3['steps_per_s']:.1f}x",
+            f"ratio engine {seeds_main} seeds, one process per core / SB3",
+            f"{split['steps_per_s'] / rates[2]:.1f}x",
         )
     for problem, label in (
         ((cart, "cart pole"),) if tiny else ((cart, "cart pole"), (maze, "8x8 maze"))
     ):
-        ppo = engine_rate(problem, "ppo", seeds_main, iterations, repeats)
-        guided = engine_rate(problem, "dt-ppo", seeds_main, iterations, repeats)
+        plain, guided = interleaved(
+            [Program(problem, "ppo", seeds_main), Program(problem, "dt-ppo", seeds_main)],
+            iterations,
+            2 * repeats,
+        )
         note(
-            f"DT-guided PPO time / PPO time, {label}, {seeds_main} seeds",
-            f"{ppo['steps_per_s'] / guided['steps_per_s']:.3f}",
+            f"DT-guided PPO time / PPO time, {label}, {seeds_main} seeds (interleaved)",
+            f"{guided / plain:.3f}",
         )
     for seeds in (1,) if tiny else (1, 10, 100, 1000):
         rate = engine_rate(cart, "dt-ppo", seeds, 1, 1 if tiny or seeds == 1000 else repeats)

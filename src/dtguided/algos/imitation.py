@@ -27,7 +27,7 @@ import dtguided
 from dtguided.algos.agents import AgentConfig
 from dtguided.algos.networks import Params, actor_logits, critic_value, init_actor_critic
 from dtguided.algos.ppo import LearnerState, PPOConfig, make_optimizer
-from dtguided.algos.train import TrainResult, stack_runs, train
+from dtguided.algos.train import TrainResult, init_learners, stack_runs, train
 from dtguided.envs.base import Env
 from dtguided.envs.cartpole import CartPole
 from dtguided.envs.maze import MOVES, OPPOSITE, Maze, MazeParams
@@ -263,15 +263,7 @@ def train_imitation(
         target = train(env, agent, seeds, env_params, episodes, progress, initial=warm.learners)
         return ImitationResult(target, np.full(len(seeds), np.nan), warm.env_steps, seconds)
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), _DEMO_STREAM) for s in seeds])
-    learners = stack_runs(
-        [
-            LearnerState(p, make_optimizer(config).init(p))
-            for p in (
-                init_actor_critic(s, env.obs_shape[0], env.num_actions, config.hidden)
-                for s in seeds
-            )
-        ]
-    )
+    learners = init_learners(seeds, env, config)
     stacked_params = stack_runs(env_params)
 
     @jax.jit

@@ -28,15 +28,15 @@ def orthogonal(rng: np.random.Generator, fan_in: int, fan_out: int, gain: float)
 
 def init_mlp(
     rng: np.random.Generator, sizes: tuple[int, ...], out_gain: float
-) -> list[dict[str, jax.Array]]:
-    """Layers through ``sizes``: gain sqrt(2) hidden, ``out_gain`` last, zero biases."""
+) -> list[dict[str, np.ndarray]]:
+    """Layers through ``sizes``: gain sqrt(2) hidden, ``out_gain`` last, zero biases (NumPy)."""
     layers = []
     for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
         gain = out_gain if i == len(sizes) - 2 else math.sqrt(2)
         layers.append(
             {
-                "w": jnp.asarray(orthogonal(rng, fan_in, fan_out, gain)),
-                "b": jnp.zeros(fan_out, dtype=jnp.float32),
+                "w": orthogonal(rng, fan_in, fan_out, gain),
+                "b": np.zeros(fan_out, dtype=np.float32),
             }
         )
     return layers

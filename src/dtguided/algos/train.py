@@ -20,7 +20,14 @@ import numpy as np
 from dtguided.algos.agents import AgentConfig
 from dtguided.algos.fper import fper_update
 from dtguided.algos.networks import actor_logits, init_actor_critic
-from dtguided.algos.ppo import LearnerState, Transition, make_optimizer, rollout_batch, update
+from dtguided.algos.ppo import (
+    LearnerState,
+    PPOConfig,
+    Transition,
+    make_optimizer,
+    rollout_batch,
+    update,
+)
 from dtguided.envs.base import Env
 from dtguided.guidance.dt_agent import dt_logits
 from dtguided.guidance.utilities import check_utility
@@ -75,10 +82,23 @@ def _empty_log(episodes: int) -> EpisodeLog:
     )
 
 
-def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes: int) -> RunState:
-    """A run's starting state; runs outside jit (NumPy init avoids the QR deadlock)."""
-    params = init_actor_critic(seed, env.obs_shape[0], env.num_actions, agent.ppo.hidden)
-    learner = LearnerState(params, make_optimizer(agent.ppo).init(params))
+def init_learners(seeds: Sequence[int], env: Env, config: PPOConfig) -> LearnerState:
+    """Each seed's fresh weights (NumPy init: no QR in jit) and optimiser state, stacked."""
+    params = stack_runs(
+        [init_actor_critic(s, env.obs_shape[0], env.num_actions, config.hidden) for s in seeds]
+    )
+    return LearnerState(params, jax.vmap(make_optimizer(config).init)(params))
+
+
+def _start(
+    learner: LearnerState,
+    seed: jax.Array,
+    env_params: Any,
+    env: Env,
+    agent: AgentConfig,
+    episodes: int,
+) -> RunState:
+    """One run's starting state around its fresh learner (pure: vmapped over the runs)."""
     key, reset_key = jax.random.split(jax.random.fold_in(jax.random.key(seed), _RUN_STREAM))
     obs, env_state = env.reset(reset_key, env_params)
     belief = agent.utility.init(env_params) if agent.uses_utility else ()
@@ -97,6 +117,25 @@ def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes:
         Health(jnp.int32(-1), jnp.zeros_like(obs, dtype=jnp.float32), jnp.int32(-1)),
         (),
     )
+
+
+def init_runs(
+    seeds: Sequence[int], env: Env, env_params: Any, agent: AgentConfig, episodes: int
+) -> RunState:
+    """The starting states of one run per seed, stacked; ``env_params`` is stacked likewise.
+
+    Built as whole arrays in one vmapped call: a run at a time would create thousands of small
+    arrays, whose allocations cost more memory than the runs themselves (~0.8 MB per run).
+    """
+    learners = init_learners(seeds, env, agent.ppo)
+    start = jax.vmap(lambda lr, s, p: _start(lr, s, p, env, agent, episodes))
+    return jax.jit(start)(learners, jnp.asarray(seeds, dtype=jnp.int32), env_params)
+
+
+def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes: int) -> RunState:
+    """One run's starting state (unstacked)."""
+    state = init_runs([seed], env, stack_runs([env_params]), agent, episodes)
+    return jax.tree.map(lambda x: x[0], state)
 
 
 def _record(log: EpisodeLog, done: jax.Array, ret, length, weight, step) -> EpisodeLog:
@@ -246,7 +285,8 @@ class TrainResult:
 
 
 def stack_runs(runs: Sequence[Any]) -> Any:
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *runs)
+    """Stack per-run pytrees along a new leading axis (on the host: one transfer per leaf)."""
+    return jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *runs)
 
 
 def compile_iteration(env: Env, agent: AgentConfig, state: RunState, env_params: Any):
@@ -317,8 +357,7 @@ def train(
         obs, _ = env.reset(jax.random.key(0), env_params[0])
         check_utility(agent.utility, obs, env_params[0], env.num_actions)
     all_params = stack_runs(env_params)
-    runs = zip(seeds, env_params, strict=True)
-    everything = stack_runs([init_run(s, env, p, agent, episodes) for s, p in runs])
+    everything = init_runs(seeds, env, all_params, agent, episodes)
     if initial is not None:
         everything = everything._replace(learner=initial)  # the batch in flight is a copy
     everything = everything._replace(expert=expert)
