@@ -25,7 +25,13 @@ import numpy as np
 
 import dtguided
 from dtguided.algos.agents import AgentConfig
-from dtguided.algos.networks import Params, actor_logits, critic_value, init_actor_critic
+from dtguided.algos.networks import (
+    Params,
+    actor_logits,
+    critic_value,
+    init_actor_critic,
+    over_sequence,
+)
 from dtguided.algos.ppo import LearnerState, PPOConfig, make_optimizer
 from dtguided.algos.train import TrainResult, init_learners, stack_runs, train
 from dtguided.envs.base import Env
@@ -157,7 +163,7 @@ def behaviour_clone(
 
 def agreement(params: Params, demos: Demonstrations) -> jax.Array:
     """Fraction of demonstrated steps where the clone's greedy action is the expert's."""
-    greedy = jnp.argmax(actor_logits(params, demos.obs), axis=-1)
+    greedy = jnp.argmax(over_sequence(actor_logits, params, demos.obs), axis=-1)
     return jnp.sum((greedy == demos.action) * demos.mask) / jnp.sum(demos.mask)
 
 

@@ -66,3 +66,14 @@ def actor_logits(params: Params, obs: jax.Array) -> jax.Array:
 
 def critic_value(params: Params, obs: jax.Array) -> jax.Array:
     return mlp(params["critic"], obs.astype(jnp.float32))[..., 0]
+
+
+#: Observations per network evaluation in :func:`over_sequence`.
+SEQUENCE_CHUNK = 256
+
+
+def over_sequence(network, params: Params, obs: jax.Array) -> jax.Array:
+    """``network(params, o)`` for every observation of a long sequence ``[T, ...]`` (a rollout,
+    a set of demonstrations), in chunks of :data:`SEQUENCE_CHUNK`: the activations of a whole
+    sequence, ``[runs, T, 64]`` once vmapped, would dominate a large batch's memory."""
+    return jax.lax.map(lambda o: network(params, o), obs, batch_size=SEQUENCE_CHUNK)

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from dtguided.algos.networks import Params, actor_logits, critic_value
+from dtguided.algos.networks import Params, actor_logits, critic_value, over_sequence
 
 
 @dataclass(frozen=True)
@@ -137,16 +137,6 @@ def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array
     }
 
 
-#: Rollout steps per critic evaluation in :func:`rollout_batch`: whole-rollout activations
-#: ``[runs, n_steps, 64]`` would dominate a large batch's memory (1.7 MB per run at 2048 steps).
-CRITIC_CHUNK = 256
-
-
-def rollout_values(params: Params, obs: jax.Array) -> jax.Array:
-    """V of every observation of a rollout ``[T, ...]``, in chunks of :data:`CRITIC_CHUNK`."""
-    return jax.lax.map(lambda o: critic_value(params, o), obs, batch_size=CRITIC_CHUNK)
-
-
 def rollout_batch(
     rollout: Transition, params: Params, last_obs: jax.Array, config: PPOConfig
 ) -> Batch:
@@ -156,10 +146,10 @@ def rollout_batch(
     the collection loop: the weights do not change during a rollout. A truncated step's reward
     gets ``gamma * V(next_obs)`` added (SB3's bootstrap) when ``bootstrap_truncation`` is set.
     """
-    values = rollout_values(params, rollout.obs)
+    values = over_sequence(critic_value, params, rollout.obs)
     rewards = rollout.reward
     if config.bootstrap_truncation:
-        final_values = rollout_values(params, rollout.next_obs)
+        final_values = over_sequence(critic_value, params, rollout.next_obs)
         rewards = rewards + jnp.where(rollout.truncated, config.gamma * final_values, 0.0)
     advantages, returns = gae(
         rewards,

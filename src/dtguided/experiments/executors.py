@@ -13,12 +13,17 @@ which alone writes the results store, so resume and crash safety are the same ev
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import gc
 import multiprocessing
 import os
 import queue
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Protocol
+
+import jax
 
 from dtguided.experiments.grid import CellOutcome, Task, execute
 
@@ -58,7 +63,23 @@ def _run_in_worker(task: Task) -> list[CellOutcome]:
         if _worker_progress is not None:
             _worker_progress.put((name, done, total))
 
-    return execute(task, report)
+    try:
+        return execute(task, report)
+    finally:
+        _return_memory()
+
+
+def _return_memory() -> None:
+    """Give a finished job's memory back to the OS before the worker takes the next job.
+
+    Without this a worker keeps the high-water mark of every job it ran (JAX's caches of
+    compiled programs, and freed heap that glibc keeps): measured over three maze jobs in one
+    process, 1.3 GB held afterwards against 0.34 GB with it.
+    """
+    gc.collect()
+    jax.clear_caches()
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to trim
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
 def available_cores() -> list[int]:
