@@ -250,7 +250,7 @@ def write_results(path: Path, rows: list[tuple[str, str]]) -> None:
         "",
         f"Measured {time.strftime('%Y-%m-%d')} with `python -m benchmarks`: SB3 hyperparameters, "
         "best of 3 repetitions of compiled iterations (one iteration = a 2048-step rollout per "
-        "seed and its PPO update).",
+        "seed and its PPO update), taken in turn (A B A B) for the rows that are compared.",
         "",
         "| measurement | value |",
         "|---|---|",

@@ -45,8 +45,14 @@ def main() -> None:
     runs = {
         "PPO": [first_episodes(PPO, s, args.episodes) for s in range(args.seeds)],
         "DT-guided PPO": [
-            first_episodes(DTGuidedPPO, s, args.episodes, utility=momentum_utility,
-                           temperature=0.1, guidance=linear(20_000))
+            first_episodes(
+                DTGuidedPPO,
+                s,
+                args.episodes,
+                utility=momentum_utility,
+                temperature=0.1,
+                guidance=linear(20_000),
+            )
             for s in range(args.seeds)
         ],
     }
