@@ -37,6 +37,11 @@ class Program:
         self.state = jax.block_until_ready(self.compiled(state, self.params))
         self.steps_per_iteration = agent.ppo.n_steps * seeds
 
+    def rates(self, seconds: float, iterations: int) -> tuple[float, float]:
+        """Env steps/s of ``iterations`` that took ``seconds``: compile excluded, included."""
+        steps = iterations * self.steps_per_iteration
+        return steps / seconds, steps / (seconds + self.compile_s)
+
     def seconds(self, iterations: int) -> float:
         start = time.perf_counter()
         for _ in range(iterations):
@@ -61,14 +66,12 @@ def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -
     began = time.time()
     seconds = interleaved([program], iterations, repeats)[0]
     ended = time.time()
-    steps = iterations * program.steps_per_iteration
+    rate, _ = program.rates(seconds, iterations)
     return {
-        "span": (began, ended, repeats * steps),
-        "steps_per_s": steps / seconds,
+        "span": (began, ended, repeats * iterations * program.steps_per_iteration),
+        "steps_per_s": rate,
         "seconds": seconds,
-        "steps": steps,
         "compile_s": program.compile_s,
-        "with_compile_steps_per_s": steps / (seconds + program.compile_s),
     }
 
 
@@ -178,33 +181,35 @@ def main(argv: list[str] | None = None) -> int:
     one, many, sb3 = Program(cart, "ppo", 1), Program(cart, "ppo", seeds_main), sb3_program()
     timed = [one, many] if sb3 is None else [one, many, sb3]
     seconds = interleaved(timed, iterations, repeats)
-    steps = [iterations * program.steps_per_iteration for program in timed]
-    rates = [n / t for n, t in zip(steps, seconds, strict=True)]
-    with_compile = [steps[i] / (seconds[i] + p.compile_s) for i, p in enumerate((one, many))]
+    (one_rate, one_with_compile), (many_rate, many_with_compile) = (
+        one.rates(seconds[0], iterations),
+        many.rates(seconds[1], iterations),
+    )
     note(
         "engine PPO, cart pole, 1 seed",
-        f"{rates[0]:,.0f} steps/s "
-        f"({with_compile[0]:,.0f} with compile, compile {one.compile_s:.1f} s)",
+        f"{one_rate:,.0f} steps/s "
+        f"({one_with_compile:,.0f} with compile, compile {one.compile_s:.1f} s)",
     )
     note(
         f"engine PPO, cart pole, {seeds_main} seeds",
-        f"{rates[1]:,.0f} steps/s ({with_compile[1]:,.0f} with compile)",
+        f"{many_rate:,.0f} steps/s ({many_with_compile:,.0f} with compile)",
     )
     split = process_rate("ppo", seeds_main, iterations, repeats)
     note(
         f"engine PPO, cart pole, {seeds_main} seeds over one single-threaded process per core",
-        f"{split['steps_per_s']:,.0f} steps/s ({split['steps_per_s'] / rates[1]:.2f}x "
+        f"{split['steps_per_s']:,.0f} steps/s ({split['steps_per_s'] / many_rate:.2f}x "
         "one multi-threaded process)",
     )
     if sb3 is None:
         note("Stable-Baselines3 PPO", "not installed (pip install torch==2.13.0 stable-baselines3)")
     else:
-        note("Stable-Baselines3 PPO, 1 run", f"{rates[2]:,.0f} steps/s")
-        note("ratio engine 1 seed / SB3", f"{rates[0] / rates[2]:.1f}x")
-        note(f"ratio engine {seeds_main} seeds / SB3", f"{rates[1] / rates[2]:.1f}x")
+        sb3_rate = iterations * sb3.steps_per_iteration / seconds[2]
+        note("Stable-Baselines3 PPO, 1 run", f"{sb3_rate:,.0f} steps/s")
+        note("ratio engine 1 seed / SB3", f"{one_rate / sb3_rate:.1f}x")
+        note(f"ratio engine {seeds_main} seeds / SB3", f"{many_rate / sb3_rate:.1f}x")
         note(
             f"ratio engine {seeds_main} seeds, one process per core / SB3",
-            f"{split['steps_per_s'] / rates[2]:.1f}x",
+            f"{split['steps_per_s'] / sb3_rate:.1f}x",
         )
     for problem, label in (
         ((cart, "cart pole"),) if tiny else ((cart, "cart pole"), (maze, "8x8 maze"))
