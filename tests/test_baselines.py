@@ -32,16 +32,22 @@ SEEDS = list(range(8))
 
 def test_fper_priorities_counts_and_weights_by_hand():
     config = FPERConfig(mu=0.9, alpha=0.6, beta=0.4, eps=0.01)
-    replay = fresh_replay(4)
-    np.testing.assert_allclose(probabilities(replay.priorities, 0.6), [0.25] * 4)
+    replay = fresh_replay(4, config.alpha)
+    np.testing.assert_allclose(probabilities(replay), [0.25] * 4)
     # Replay samples 1 and 3 (sample 3 twice) with TD errors -2 and 0.5.
     replay = reprioritise(replay, jnp.array([1, 3]), jnp.array([-2.0, 0.5]), config)
     replay = reprioritise(replay, jnp.array([3]), jnp.array([0.5]), config)
     expected = np.array([INITIAL_PRIORITY, 2 * 0.9 + 0.01, INITIAL_PRIORITY, 0.5 * 0.81 + 0.01])
     np.testing.assert_allclose(replay.priorities, expected, rtol=1e-6)
     np.testing.assert_array_equal(replay.counts, [0, 1, 0, 2])
-    probs = probabilities(jnp.array([1.0, 2.0, 4.0]), 0.5)
+    scaled = expected**0.6
+    np.testing.assert_allclose(probabilities(replay), scaled / scaled.sum(), rtol=1e-6)
+    config = FPERConfig(mu=1.0, alpha=0.5, eps=0.0)
+    replay = reprioritise(fresh_replay(3, 0.5), jnp.arange(3), jnp.array([1.0, 2.0, 4.0]), config)
+    probs = probabilities(replay)
     np.testing.assert_allclose(probs, np.sqrt([1, 2, 4]) / np.sqrt([1, 2, 4]).sum(), rtol=1e-6)
+    replay = reprioritise(replay, jnp.array([1, 1]), jnp.array([5.0, 7.0]), config)
+    np.testing.assert_array_equal(replay.scaled, replay.priorities**0.5)
     weights = importance_weights(probs, jnp.array([0, 2]), 0.4)
     raw = (3 * np.asarray(probs)) ** -0.4
     np.testing.assert_allclose(weights, raw[[0, 2]] / raw.max(), rtol=1e-6)
@@ -49,15 +55,15 @@ def test_fper_priorities_counts_and_weights_by_hand():
 
 def test_fper_with_mu_one_and_alpha_zero_is_uniform():
     config = FPERConfig(mu=1.0, alpha=0.0, eps=0.0)
-    replay = reprioritise(fresh_replay(5), jnp.array([0, 4]), jnp.array([3.0, 0.1]), config)
-    probs = probabilities(replay.priorities, 0.0)
+    replay = reprioritise(fresh_replay(5, 0.0), jnp.array([0, 4]), jnp.array([3.0, 0.1]), config)
+    probs = probabilities(replay)
     np.testing.assert_allclose(probs, [0.2] * 5, rtol=1e-6)
     np.testing.assert_allclose(importance_weights(probs, jnp.arange(5), 0.4), [1.0] * 5)
 
 
 def test_original_code_fper_uses_a_decaying_eps():
     config = FPERConfig(priority="loss", importance_weights=False)
-    replay = fresh_replay(3)._replace(draws=jnp.int32(50))
+    replay = fresh_replay(3, config.alpha)._replace(draws=jnp.int32(50))
     replay = reprioritise(replay, jnp.array([0]), jnp.array([2.0]), config)
     assert float(replay.priorities[0]) == pytest.approx(2.0 * 0.9 + 0.5, rel=1e-6)
 

@@ -9,7 +9,7 @@ import pytest
 
 from dtguided.algos import AgentConfig, PPOConfig
 from dtguided.algos.networks import actor_logits, init_actor_critic, orthogonal
-from dtguided.algos.ppo import Batch, gae, policy_logits, ppo_loss
+from dtguided.algos.ppo import Batch, gae, permutation, policy_logits, ppo_loss, stable_order
 from dtguided.algos.train import env_step, init_run
 from dtguided.envs import CartPole
 from dtguided.guidance import cartpole_utility
@@ -123,3 +123,21 @@ def test_ppo_loss_clips_the_ratio_by_hand():
     # min(1.5, 1.2) * 1 and min(0.5, 0.8) * 2: -(1.2 + 1.0) / 2
     assert float(aux["policy_loss"]) == pytest.approx(-1.1, rel=1e-5)
     assert float(loss) == pytest.approx(-1.1, rel=1e-5)
+
+
+@pytest.mark.parametrize("n", [1, 7, 64, 2048])
+def test_permutation_is_jax_permutation_bitwise(n):
+    keys = jax.random.split(jax.random.key(3), 20)
+    ours = jax.jit(jax.vmap(lambda k: permutation(k, n)))(keys)
+    theirs = jax.vmap(lambda k: jax.random.permutation(k, n))(keys)
+    np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
+
+
+@pytest.mark.parametrize("distinct", [1, 3, 50, 2**32 - 1])
+def test_stable_order_matches_numpy_stable_argsort(distinct):
+    rng = np.random.default_rng(distinct)
+    keys = rng.integers(0, distinct, 1000, dtype=np.uint64).astype(np.uint32)
+    keys[:3] = [0, 2**32 - 1, 0]  # extremes, and a tie with the first element
+    np.testing.assert_array_equal(
+        np.asarray(stable_order(jnp.asarray(keys))), np.argsort(keys, kind="stable")
+    )

@@ -39,17 +39,19 @@ class FPERConfig:
 
 class Replay(NamedTuple):
     priorities: jax.Array  # [N]
+    scaled: jax.Array  # [N]: priorities ** alpha, updated with them where they change
     counts: jax.Array  # int32 [N]: replays of each sample in this rollout
     draws: jax.Array  # int32: minibatches drawn so far in this rollout
 
 
-def fresh_replay(n: int) -> Replay:
-    return Replay(jnp.full(n, INITIAL_PRIORITY, jnp.float32), jnp.zeros(n, jnp.int32), jnp.int32(0))
+def fresh_replay(n: int, alpha: float) -> Replay:
+    priorities = jnp.full(n, INITIAL_PRIORITY, jnp.float32)
+    return Replay(priorities, priorities**alpha, jnp.zeros(n, jnp.int32), jnp.int32(0))
 
 
-def probabilities(priorities: jax.Array, alpha: float) -> jax.Array:
-    scaled = priorities**alpha
-    return scaled / scaled.sum()
+def probabilities(replay: Replay) -> jax.Array:
+    """``P(i) = p_i ** alpha / sum_k p_k ** alpha``."""
+    return replay.scaled / replay.scaled.sum()
 
 
 def importance_weights(probs: jax.Array, index: jax.Array, beta: float) -> jax.Array:
@@ -66,10 +68,17 @@ def replay_eps(replay: Replay, config: FPERConfig) -> jax.Array:
 
 
 def reprioritise(replay: Replay, index: jax.Array, delta: jax.Array, config: FPERConfig) -> Replay:
-    """Count the replay of ``index`` and set ``|delta| * mu ** n + eps`` as its priority."""
+    """Count the replay of ``index`` and set ``|delta| * mu ** n + eps`` as its priority.
+
+    Only the drawn samples' ``p ** alpha`` are recomputed: a power of all N priorities at
+    every draw was 10% of SE PPO's time. (``index`` may repeat a sample; its ``scaled`` is
+    taken from the priority that the scatter kept.)
+    """
     counts = replay.counts.at[index].add(1)
     priority = jnp.abs(delta) * config.mu ** counts[index] + replay_eps(replay, config)
-    return Replay(replay.priorities.at[index].set(priority), counts, replay.draws + 1)
+    priorities = replay.priorities.at[index].set(priority)
+    scaled = replay.scaled.at[index].set(priorities[index] ** config.alpha)
+    return Replay(priorities, scaled, counts, replay.draws + 1)
 
 
 def fper_update(
@@ -81,7 +90,7 @@ def fper_update(
 
     def step(carry, draw_key):
         learner, replay = carry
-        probs = probabilities(replay.priorities, fper.alpha)
+        probs = probabilities(replay)
         index = jax.random.choice(draw_key, n, (config.batch_size,), p=probs)
         minibatch = jax.tree.map(lambda x: x[index], batch)
         if fper.importance_weights:
@@ -90,5 +99,7 @@ def fper_update(
         delta = aux["td_error"] if fper.priority == "td" else jnp.full(index.shape, aux["loss"])
         return (learner, reprioritise(replay, index, delta, fper)), None
 
-    (learner, _), _ = jax.lax.scan(step, (learner, fresh_replay(n)), jax.random.split(key, draws))
+    (learner, _), _ = jax.lax.scan(
+        step, (learner, fresh_replay(n, fper.alpha)), jax.random.split(key, draws)
+    )
     return learner

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from dtguided.algos.networks import Params, actor_logits, critic_value, over_sequence
@@ -184,12 +185,43 @@ def gradient_step(
     return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
 
 
+def stable_order(sort_keys: jax.Array) -> jax.Array:
+    """The indices that sort ``sort_keys`` (uint32 ``[n]``) stably: ties keep their order.
+
+    Equal to ``lax.sort_key_val(sort_keys, arange(n))[1]`` but 2-3x faster on XLA:CPU, where
+    a sort carrying a second array goes through a slow generic comparator while a sort of one
+    integer array does not. Each key is replaced by its rank among the distinct keys (a
+    searchsorted in the sorted keys), which fits beside the index in one int32: sorting
+    ``rank * n + index`` orders by (key, index).
+    """
+    n = sort_keys.shape[0]
+    if n * n > np.iinfo(np.int32).max:
+        raise ValueError(f"stable_order packs rank and index in int32: n={n} is too large")
+    rank = jnp.searchsorted(jnp.sort(sort_keys), sort_keys, side="left").astype(jnp.int32)
+    return jnp.sort(rank * n + jnp.arange(n, dtype=jnp.int32)) % n
+
+
+def permutation(key: jax.Array, n: int) -> jax.Array:
+    """``jax.random.permutation(key, n)``, bitwise, computed with :func:`stable_order`.
+
+    JAX shuffles by stable sorts on fresh random 32-bit keys, as many rounds as make key
+    collisions negligible; the same rounds on the same bits give the same order. The shuffle
+    was 27% of a PPO update's time before this (10 per update, 100 runs of 2048 samples).
+    """
+    order = jnp.arange(n, dtype=jnp.int32)
+    rounds = int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
+    for _ in range(rounds):
+        key, subkey = jax.random.split(key)
+        order = order[stable_order(jax.random.bits(subkey, (n,), jnp.uint32))]
+    return order
+
+
 def update(learner: LearnerState, batch: Batch, key: jax.Array, config: PPOConfig) -> LearnerState:
     """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches."""
     n_minibatches = config.n_steps // config.batch_size
 
     def epoch(learner, epoch_key):
-        order = jax.random.permutation(epoch_key, config.n_steps)
+        order = permutation(epoch_key, config.n_steps)
         minibatches = jax.tree.map(
             lambda x: x[order].reshape(n_minibatches, config.batch_size, *x.shape[1:]), batch
         )
