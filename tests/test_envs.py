@@ -105,7 +105,7 @@ def test_maze_bump_stays_in_place_and_cap_gives_minus_one():
     params = env.params(size, seed=0)
     steps = _run_maze(env, params, [0] * 1000)  # north from the top row: always a bump
     assert all(np.array_equal(s.obs, [0, 0]) for s in steps)
-    assert len(steps) == 10 * size * size
+    assert len(steps) == 10 * size * size == env.episode_cap(params)
     assert bool(steps[-1].truncated) and not bool(steps[-1].terminated)
     assert sum(float(s.reward) for s in steps) == pytest.approx(-1.0, abs=1e-5)
 

@@ -16,7 +16,7 @@ from rliable import library as rly
 from rliable import metrics
 
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.experiments.grid import GridSpec, run_grid
+from dtguided.experiments.grid import GridSpec, expected_cost, plan, run_grid
 from dtguided.experiments.store import Store, StoreError
 
 TINY = ["--seeds", "2", "--episodes", "20", "--sizes", "3,4", "--agents", "dt,ppo,dt-ppo"]
@@ -207,3 +207,17 @@ def test_run_grid_in_python_resumes(tmp_path):
         run_grid(spec, store, on_cell=lambda key, ran: seen.append(ran))
         run_grid(spec, store, on_cell=lambda key, ran: seen.append(ran))
     assert seen == [True, True, False, False]
+
+
+def test_plan_starts_the_longest_jobs_first(tmp_path):
+    """Longest first: SE PPO on the mazes (20 epochs, the largest caps) before everything."""
+    with Store(tmp_path) as store:
+        tasks, done = plan(GridSpec(), store)
+    assert done == []
+    names = [task.name for task in tasks]
+    assert names[0] == "se-ppo on maze (paper)"
+    maze_learners = {f"{a} on maze (paper)" for a in ("ppo", "tl-ppo", "dt-ppo")}
+    assert set(names[1:4]) == maze_learners
+    assert names[-1] == "dt on cartpole (paper)"
+    costs = {task.name: expected_cost(task) for task in tasks}
+    assert costs["se-ppo on maze (paper)"] == 2 * costs["ppo on maze (paper)"]

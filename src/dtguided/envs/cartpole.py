@@ -41,6 +41,10 @@ class CartPole:
     def default_params(self) -> CartPoleParams:
         return CartPoleParams()
 
+    def episode_cap(self, params: CartPoleParams) -> int:
+        """The most steps an episode can take (host-side)."""
+        return int(params.max_steps)
+
     def reset(self, key: jax.Array, params: CartPoleParams) -> tuple[jax.Array, CartPoleState]:
         physics = jax.random.uniform(
             key, (4,), minval=-params.reset_bound, maxval=params.reset_bound

@@ -19,6 +19,7 @@ NORTH, SOUTH, EAST, WEST = 0, 1, 2, 3
 MOVES = np.array([[0, -1], [0, 1], [1, 0], [-1, 0]], dtype=np.int32)  # (dx, dy) per action
 OPPOSITE = np.array([SOUTH, NORTH, WEST, EAST])
 MAX_MAZE_SIZE = 64
+STEPS_PER_CELL = 10  # an episode is truncated after this many steps per cell of the maze
 _MAZE_STREAM = 0x6D617A65  # keeps maze seeds apart from the other random streams of a run
 
 
@@ -91,6 +92,10 @@ class Maze:
     def default_params(self) -> MazeParams:
         return self.params(min(5, self.max_size), 0)
 
+    def episode_cap(self, params: MazeParams) -> int:
+        """The most steps an episode can take (host-side): ``10 * m**2``."""
+        return STEPS_PER_CELL * int(params.size) ** 2
+
     def reset(self, key: jax.Array, params: MazeParams) -> tuple[jax.Array, MazeState]:
         del key, params  # every episode starts at the top-left cell
         pos = jnp.zeros(2, dtype=jnp.int32)
@@ -107,5 +112,5 @@ class Maze:
         area = (params.size * params.size).astype(jnp.float32)
         reward = jnp.where(at_exit, 1.0, -0.1 / area)
         time = state.time + 1
-        truncated = (time >= 10 * params.size * params.size) & ~at_exit
+        truncated = (time >= STEPS_PER_CELL * params.size * params.size) & ~at_exit
         return TimeStep(pos, MazeState(pos, time), reward, at_exit, truncated)

@@ -136,8 +136,31 @@ class CellOutcome:
     versions: dict
 
 
+#: Update epochs that an env step of an agent that does not learn (the DT agent) is worth: its
+#: rollout alone. Measured on the full grid: the DT maze job took 1.0 worker-minute, PPO's 25.
+ROLLOUT_EPOCHS = 0.4
+
+
+def expected_cost(task: Task) -> float:
+    """A task's compute in relative units: its cells' episode step caps, times the update
+    epochs of its agent (SE PPO replays 20, the other learners 10), times seeds x episodes.
+
+    Only the order matters: :func:`plan` starts the largest tasks first, so that on a few
+    workers the longest job (SE PPO on the mazes, a third of the full grid) does not start
+    late and run alone at the end (65.6 instead of about 62 minutes on 2 cores).
+    """
+    total = 0.0
+    for size in task.sizes:
+        problem, agent = _setup(task.job, task.spec, size)
+        params = problem.env.params(size, 0) if size else problem.params(0)
+        epochs = agent.ppo.n_epochs if agent.learns else ROLLOUT_EPOCHS
+        total += problem.env.episode_cap(params) * epochs
+    return total * len(task.spec.seeds) * task.spec.episodes
+
+
 def plan(spec: GridSpec, store: Store) -> tuple[list[Task], list[CellKey]]:
-    """The tasks still to run, largest first, and the keys of the cells already stored."""
+    """The tasks still to run, largest :func:`expected_cost` first, and the keys of the cells
+    already stored."""
     tasks, done = [], []
     for job in jobs(spec):
         keys = {size: cell_key(job, spec, size) for size in job.sizes}
@@ -145,7 +168,7 @@ def plan(spec: GridSpec, store: Store) -> tuple[list[Task], list[CellKey]]:
         done += [keys[size] for size in job.sizes if size not in pending]
         if pending:
             tasks.append(Task(job, spec, pending))
-    tasks.sort(key=lambda t: -(sum(size or 4 for size in t.sizes) ** 2))
+    tasks.sort(key=expected_cost, reverse=True)
     return tasks, done
 
 
