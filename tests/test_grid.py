@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -62,6 +63,19 @@ def test_tiny_grid_writes_store_figures_and_report(tiny_grid):
     for heading in ("Cart pole, Fig. 2", "Maze, Fig. 3-5", "headline claims", "rliable", "Cost"):
         assert heading in report
     assert "data:image/png;base64," in (tiny_grid / "report.html").read_text()
+
+
+def test_report_is_the_same_each_time(tiny_grid, tmp_path):
+    """rliable's bootstrap draws from NumPy's global generator; the report seeds it."""
+    from dtguided.analysis.report import write_report
+
+    shutil.copytree(tiny_grid, tmp_path / "copy")
+    before = (tiny_grid / "report.md").read_text()
+    np.random.seed(123)
+    state = np.random.get_state()[1].copy()
+    write_report(tmp_path / "copy")
+    np.testing.assert_array_equal(np.random.get_state()[1], state)  # left as it was
+    assert (tmp_path / "copy" / "report.md").read_text() == before
 
 
 def test_rerun_skips_finished_cells(tiny_grid):

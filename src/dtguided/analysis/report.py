@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import base64
 import html
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -195,12 +194,18 @@ def _interval(point, interval) -> str:
 
 
 def _estimates(scores, func):
-    """rliable's stratified bootstrap, seeded (its arch backend warns about RandomState)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        return rly.get_interval_estimates(
-            scores, func, reps=RLIABLE_REPS, random_state=np.random.RandomState(0)
-        )
+    """rliable's stratified bootstrap, seeded.
+
+    rliable's ``StratifiedBootstrap`` draws its resamples from NumPy's global generator and
+    ignores the ``random_state`` it is given (rliable 1.2), so the global generator is seeded
+    here, and restored after: the same store gives the same intervals.
+    """
+    state = np.random.get_state()
+    np.random.seed(0)
+    try:
+        return rly.get_interval_estimates(scores, func, reps=RLIABLE_REPS)
+    finally:
+        np.random.set_state(state)
 
 
 def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
