@@ -16,7 +16,7 @@ from pathlib import Path
 import jax
 
 from dtguided.algos.train import compile_iteration, init_runs, stack_runs
-from dtguided.experiments.grid import GridSpec, run_grid
+from dtguided.experiments.grid import CARTPOLE_AGENTS, PAPER_SIZES, GridSpec, run_grid
 from dtguided.experiments.output import versions
 from dtguided.experiments.presets import make_agent
 from dtguided.experiments.problems import make_problem
@@ -25,17 +25,26 @@ from dtguided.experiments.store import Store
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
 
+def compiled_iteration(problem, kind: str, params: list) -> tuple:
+    """(compiled iteration, compile seconds, start state, stacked params) for one run per
+    element of ``params``."""
+    agent = make_agent(kind, problem)
+    stacked = stack_runs(params)
+    # Room for 10,000 episodes per run: a finished run is frozen, and should not be here.
+    state = init_runs(range(len(params)), problem.env, stacked, agent, 10_000)
+    compiled, seconds = compile_iteration(problem.env, agent, state, stacked)
+    return compiled, seconds, state, stacked
+
+
 class Program:
     """Compiled iterations of one agent over ``seeds`` runs, ready to be timed."""
 
     def __init__(self, problem, kind: str, seeds: int) -> None:
-        agent = make_agent(kind, problem)
-        self.params = stack_runs(problem.params_for(range(seeds)))
-        # Room for 10,000 episodes per run: a finished run is frozen, and should not be here.
-        state = init_runs(range(seeds), problem.env, self.params, agent, 10_000)
-        self.compiled, self.compile_s = compile_iteration(problem.env, agent, state, self.params)
+        self.compiled, self.compile_s, state, self.params = compiled_iteration(
+            problem, kind, problem.params_for(range(seeds))
+        )
         self.state = jax.block_until_ready(self.compiled(state, self.params))
-        self.steps_per_iteration = agent.ppo.n_steps * seeds
+        self.steps_per_iteration = make_agent(kind, problem).ppo.n_steps * seeds
 
     def rates(self, seconds: float, iterations: int) -> tuple[float, float]:
         """Env steps/s of ``iterations`` that took ``seconds``: compile excluded, included."""
@@ -73,6 +82,19 @@ def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -
         "seconds": seconds,
         "compile_s": program.compile_s,
     }
+
+
+def maze_compiles(kind: str, seeds: int, sizes: tuple[int, ...]) -> tuple[float, float]:
+    """Compile seconds of one program for every maze size (padded to the largest, as a grid
+    job runs them) and of one program per size (each its own shape)."""
+    padded = make_problem("maze", max(sizes))
+    params = [padded.env.params(size, seed) for size in sizes for seed in range(seeds)]
+    together = compiled_iteration(padded, kind, params)[1]
+    apart = 0.0
+    for size in sizes:
+        problem = make_problem("maze", size)
+        apart += compiled_iteration(problem, kind, problem.params_for(range(seeds)))[1]
+    return together, apart
 
 
 def _worker_rate(args: tuple[str, int, int, int]) -> dict:
@@ -230,6 +252,17 @@ def main(argv: list[str] | None = None) -> int:
             f"{rate['steps_per_s']:,.0f} steps/s, {rate['seconds'] / seeds * 1e3:.1f} ms per "
             f"seed-iteration, compile {rate['compile_s']:.1f} s",
         )
+    families = ("dt", "ppo") if tiny else CARTPOLE_AGENTS
+    for kind in families:
+        seconds = compiled_iteration(cart, kind, cart.params_for(range(seeds_main)))[1]
+        note(f"compile, {kind} iteration, cart pole, {seeds_main} seeds", f"{seconds:.1f} s")
+    sizes = (3, 4) if tiny else PAPER_SIZES
+    together, apart = maze_compiles("ppo", seeds_main, sizes)
+    note(
+        f"compile, PPO, mazes m = {min(sizes)}..{max(sizes)} x {seeds_main} seeds",
+        f"{together:.1f} s for one program of all sizes (how a grid job runs them); "
+        f"{apart:.1f} s for one program per size",
+    )
     if tiny:
         spec = GridSpec(seeds=(0,), episodes=3, sizes=(3,), agents=("dt",))
     else:
