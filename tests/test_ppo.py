@@ -125,7 +125,7 @@ def test_ppo_loss_clips_the_ratio_by_hand():
     assert float(loss) == pytest.approx(-1.1, rel=1e-5)
 
 
-@pytest.mark.parametrize("n", [1, 7, 64, 2048])
+@pytest.mark.parametrize("n", [1, 7, 64, 2048, 50_000])
 def test_permutation_is_jax_permutation_bitwise(n):
     keys = jax.random.split(jax.random.key(3), 20)
     ours = jax.jit(jax.vmap(lambda k: permutation(k, n)))(keys)

@@ -207,7 +207,10 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
     JAX shuffles by stable sorts on fresh random 32-bit keys, as many rounds as make key
     collisions negligible; the same rounds on the same bits give the same order. The shuffle
     was 27% of a PPO update's time before this (10 per update, 100 runs of 2048 samples).
+    Rollouts too long to pack (``n > 46,340``) take JAX's own, slower path.
     """
+    if n * n > np.iinfo(np.int32).max:
+        return jax.random.permutation(key, n)
     order = jnp.arange(n, dtype=jnp.int32)
     rounds = int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
     for _ in range(rounds):
