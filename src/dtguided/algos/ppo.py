@@ -7,6 +7,7 @@ change. Plain PPO is the same code with that term zero.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -185,6 +186,10 @@ def gradient_step(
     return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
 
 
+#: The longest sequence whose rank and index :func:`stable_order` packs into one int32.
+MAX_STABLE_ORDER = math.isqrt(np.iinfo(np.int32).max)
+
+
 def stable_order(sort_keys: jax.Array) -> jax.Array:
     """The indices that sort ``sort_keys`` (uint32 ``[n]``) stably: ties keep their order.
 
@@ -195,7 +200,7 @@ def stable_order(sort_keys: jax.Array) -> jax.Array:
     ``rank * n + index`` orders by (key, index).
     """
     n = sort_keys.shape[0]
-    if n * n > np.iinfo(np.int32).max:
+    if n > MAX_STABLE_ORDER:
         raise ValueError(f"stable_order packs rank and index in int32: n={n} is too large")
     rank = jnp.searchsorted(jnp.sort(sort_keys), sort_keys, side="left").astype(jnp.int32)
     return jnp.sort(rank * n + jnp.arange(n, dtype=jnp.int32)) % n
@@ -207,9 +212,9 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
     JAX shuffles by stable sorts on fresh random 32-bit keys, as many rounds as make key
     collisions negligible; the same rounds on the same bits give the same order. The shuffle
     was 27% of a PPO update's time before this (10 per update, 100 runs of 2048 samples).
-    Rollouts too long to pack (``n > 46,340``) take JAX's own, slower path.
+    Rollouts too long to pack (``n >`` :data:`MAX_STABLE_ORDER`) take JAX's own, slower path.
     """
-    if n * n > np.iinfo(np.int32).max:
+    if n > MAX_STABLE_ORDER:
         return jax.random.permutation(key, n)
     order = jnp.arange(n, dtype=jnp.int32)
     rounds = int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
