@@ -252,7 +252,7 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     from tqdm import tqdm
 
     from dtguided.analysis.report import write_report
-    from dtguided.experiments.executors import GridTaskError, ProcessExecutor, RayExecutor
+    from dtguided.experiments.executors import GridJobError, ProcessExecutor, RayExecutor
     from dtguided.experiments.grid import count_cells, run_grid, scale_spec
     from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.store import Store, StoreError
@@ -306,7 +306,7 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
 
         try:
             run_grid(spec, store, executor, on_cell, progress)
-        except (TrainingError, GridTaskError) as error:
+        except (TrainingError, GridJobError) as error:
             print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
             return 1
     paths = write_report(args.out)

@@ -70,9 +70,9 @@ def replay_eps(replay: Replay, config: FPERConfig) -> jax.Array:
 def reprioritise(replay: Replay, index: jax.Array, delta: jax.Array, config: FPERConfig) -> Replay:
     """Count the replay of ``index`` and set ``|delta| * mu ** n + eps`` as its priority.
 
-    Only the drawn samples' ``p ** alpha`` are recomputed: a power of all N priorities at
-    every draw was 10% of SE PPO's time. (``index`` may repeat a sample; its ``scaled`` is
-    taken from the priority that the scatter kept.)
+    Only the drawn samples' ``p ** alpha`` are recomputed, not a power of all N priorities at
+    every draw. (``index`` may repeat a sample; its ``scaled`` is taken from the priority that
+    the scatter kept.)
     """
     counts = replay.counts.at[index].add(1)
     priority = jnp.abs(delta) * config.mu ** counts[index] + replay_eps(replay, config)
@@ -94,7 +94,7 @@ def fper_update(
         index = jax.random.choice(draw_key, n, (config.batch_size,), p=probs)
         minibatch = jax.tree.map(lambda x: x[index], batch)
         if fper.importance_weights:
-            minibatch = minibatch._replace(weight=importance_weights(probs, index, fper.beta))
+            minibatch = minibatch._replace(importance=importance_weights(probs, index, fper.beta))
         learner, aux = gradient_step(learner, minibatch, config)
         delta = aux["td_error"] if fper.priority == "td" else jnp.full(index.shape, aux["loss"])
         return (learner, reprioritise(replay, index, delta, fper)), None

@@ -17,6 +17,7 @@ import numpy as np
 import optax
 
 from dtguided.algos.networks import Params, actor_logits, critic_value, over_sequence
+from dtguided.guidance.fusion import fuse
 
 
 @dataclass(frozen=True)
@@ -73,8 +74,8 @@ class Transition(NamedTuple):
 
 
 def policy_logits(params: Params, obs: jax.Array, guidance: jax.Array) -> jax.Array:
-    """The fused policy (paper §3.3): network logits plus the weighted DT log-prior."""
-    return actor_logits(params, obs) + guidance
+    """The fused policy (paper §3.3): network logits plus the stored guidance term."""
+    return fuse(actor_logits(params, obs), guidance)
 
 
 def gae(
@@ -112,7 +113,7 @@ class Batch(NamedTuple):
     advantage: jax.Array
     returns: jax.Array
     guidance: jax.Array
-    weight: jax.Array  # per-sample importance weight (1 for plain PPO)
+    importance: jax.Array  # per-sample importance weight (1 for plain PPO)
 
 
 def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array, dict]:
@@ -125,9 +126,9 @@ def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array
         advantage = (advantage - advantage.mean()) / (advantage.std(ddof=1) + 1e-8)
     ratio = jnp.exp(log_prob - batch.old_log_prob)
     clipped = jnp.clip(ratio, 1.0 - config.clip_range, 1.0 + config.clip_range)
-    policy_loss = -jnp.mean(batch.weight * jnp.minimum(advantage * ratio, advantage * clipped))
+    policy_loss = -jnp.mean(batch.importance * jnp.minimum(advantage * ratio, advantage * clipped))
     value = critic_value(params, batch.obs)
-    value_loss = jnp.mean(batch.weight * (batch.returns - value) ** 2)
+    value_loss = jnp.mean(batch.importance * (batch.returns - value) ** 2)
     entropy = -jnp.mean(jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1))
     loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
     td_error = batch.returns - value
@@ -210,8 +211,8 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
     """``jax.random.permutation(key, n)``, bitwise, computed with :func:`stable_order`.
 
     JAX shuffles by stable sorts on fresh random 32-bit keys, as many rounds as make key
-    collisions negligible; the same rounds on the same bits give the same order. The shuffle
-    was 27% of a PPO update's time before this (10 per update, 100 runs of 2048 samples).
+    collisions negligible; the same rounds on the same bits give the same order (the speed-up
+    is measured in ``benchmarks/RESULTS.md``).
     Rollouts too long to pack (``n >`` :data:`MAX_STABLE_ORDER`) take JAX's own, slower path.
     """
     if n > MAX_STABLE_ORDER:

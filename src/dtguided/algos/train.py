@@ -1,7 +1,7 @@
 """Training counted in episodes, every seed of a run vmapped into one jitted program.
 
-One *iteration* collects ``n_steps`` environment steps and (for learning agents) runs the PPO
-update; the host repeats jitted iterations until every run has completed the requested number of
+One *iteration* collects ``n_steps`` environment steps and (for learning methods) runs the
+method's update; the host repeats jitted iterations until every run has completed the requested number of
 episodes, reporting progress in between. Each run depends only on its own seed: which other
 seeds share the batch, and how long they train, does not change its numbers.
 """
@@ -10,26 +10,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dtguided.algos.agents import AgentConfig
-from dtguided.algos.fper import fper_update
-from dtguided.algos.networks import actor_logits, init_actor_critic
-from dtguided.algos.ppo import (
-    LearnerState,
-    PPOConfig,
-    Transition,
-    make_optimizer,
-    rollout_batch,
-    update,
-)
+from dtguided.algos.method import Method, Runs, WarmStart
+from dtguided.algos.networks import init_actor_critic
+from dtguided.algos.ppo import LearnerState, PPOConfig, Transition, make_optimizer, rollout_batch
 from dtguided.envs.base import Env
-from dtguided.guidance.dt_agent import dt_logits
 from dtguided.guidance.utilities import check_utility
 
 _RUN_STREAM = 0x72756E  # keeps a run's key apart from its init and maze streams
@@ -40,7 +31,7 @@ class EpisodeLog(NamedTuple):
 
     returns: jax.Array  # float32 [E]: undiscounted sum of rewards
     lengths: jax.Array  # int32 [E]
-    weights: jax.Array  # float32 [E]: the guidance weight w at the episode's last action
+    guidance_weights: jax.Array  # float32 [E]: the guidance weight w at the episode's last action
     end_steps: jax.Array  # int32 [E]: the run's environment step count when the episode ended
     count: jax.Array  # int32: episodes completed so far (may exceed E; later ones not kept)
 
@@ -69,7 +60,6 @@ class RunState(NamedTuple):
     episode_length: jax.Array
     log: EpisodeLog
     health: Health
-    expert: Any  # the data of the expert that acts instead of the policy, or ()
 
 
 def _empty_log(episodes: int) -> EpisodeLog:
@@ -91,17 +81,12 @@ def init_learners(seeds: Sequence[int], env: Env, config: PPOConfig) -> LearnerS
 
 
 def _start(
-    learner: LearnerState,
-    seed: jax.Array,
-    env_params: Any,
-    env: Env,
-    agent: AgentConfig,
-    episodes: int,
+    learner: LearnerState, seed: jax.Array, env_params: Any, env: Env, method: Method, episodes: int
 ) -> RunState:
     """One run's starting state around its fresh learner (pure: vmapped over the runs)."""
     key, reset_key = jax.random.split(jax.random.fold_in(jax.random.key(seed), _RUN_STREAM))
     obs, env_state = env.reset(reset_key, env_params)
-    belief = agent.utility.init(env_params) if agent.uses_utility else ()
+    belief = method.utility.init(env_params) if method.utility is not None else ()
     zero = jnp.int32(0)
     return RunState(
         learner,
@@ -115,27 +100,18 @@ def _start(
         zero,
         _empty_log(episodes),
         Health(jnp.int32(-1), jnp.zeros_like(obs, dtype=jnp.float32), jnp.int32(-1)),
-        (),
     )
 
 
-def init_runs(
-    seeds: Sequence[int], env: Env, env_params: Any, agent: AgentConfig, episodes: int
-) -> RunState:
-    """The starting states of one run per seed, stacked; ``env_params`` is stacked likewise.
+def init_runs(runs: Runs, env_params: Any) -> RunState:
+    """The starting states of every run, stacked (``env_params``: the runs' params, stacked).
 
     Built as whole arrays in one vmapped call: a run at a time would create thousands of small
-    arrays, whose allocations cost more memory than the runs themselves (~0.8 MB per run).
+    arrays, whose allocations cost more memory than the runs themselves.
     """
-    learners = init_learners(seeds, env, agent.ppo)
-    start = jax.vmap(lambda lr, s, p: _start(lr, s, p, env, agent, episodes))
-    return jax.jit(start)(learners, jnp.asarray(seeds, dtype=jnp.int32), env_params)
-
-
-def init_run(seed: int, env: Env, env_params: Any, agent: AgentConfig, episodes: int) -> RunState:
-    """One run's starting state (unstacked)."""
-    state = init_runs([seed], env, stack_runs([env_params]), agent, episodes)
-    return jax.tree.map(lambda x: x[0], state)
+    learners = init_learners(runs.seeds, runs.env, runs.method.ppo)
+    start = jax.vmap(lambda lr, s, p: _start(lr, s, p, runs.env, runs.method, runs.episodes))
+    return jax.jit(start)(learners, jnp.asarray(runs.seeds, dtype=jnp.int32), env_params)
 
 
 def _record(log: EpisodeLog, done: jax.Array, ret, length, weight, step) -> EpisodeLog:
@@ -144,112 +120,100 @@ def _record(log: EpisodeLog, done: jax.Array, ret, length, weight, step) -> Epis
     return EpisodeLog(
         log.returns.at[slot].set(ret, mode="drop"),
         log.lengths.at[slot].set(length, mode="drop"),
-        log.weights.at[slot].set(weight, mode="drop"),
+        log.guidance_weights.at[slot].set(weight, mode="drop"),
         log.end_steps.at[slot].set(step, mode="drop"),
         log.count + done.astype(jnp.int32),
     )
 
 
+def _watch_utility(health: Health, utilities: jax.Array, state: RunState) -> Health:
+    """Record the first step and observation at which the utility was not finite."""
+    first = (health.utility_step < 0) & ~jnp.all(jnp.isfinite(utilities))
+    return health._replace(
+        utility_step=jnp.where(first, state.env_steps, health.utility_step),
+        utility_obs=jnp.where(first, state.obs.astype(jnp.float32), health.utility_obs),
+    )
+
+
+def _reset_where_done(done: jax.Array, ts, env: Env, key: jax.Array, env_params: Any):
+    """The next observation and env state: a fresh episode's where ``done``, else the step's."""
+    reset_obs, reset_state = env.reset(key, env_params)
+    obs = jnp.where(done, reset_obs, ts.obs)
+    return obs, jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
+
+
 def env_step(
-    state: RunState, env: Env, env_params: Any, agent: AgentConfig
+    state: RunState, env: Env, env_params: Any, method: Method
 ) -> tuple[RunState, Transition]:
     """Act, step the environment, update the belief, log the episode and reset where it ended."""
     key, act_key, step_key, reset_key = jax.random.split(state.key, 4)
-    params = state.learner.params
-    health = state.health
-    if agent.uses_utility:
-        utilities = agent.utility(state.belief, state.obs, env_params)
-        first = (health.utility_step < 0) & ~jnp.all(jnp.isfinite(utilities))
-        health = health._replace(
-            utility_step=jnp.where(first, state.env_steps, health.utility_step),
-            utility_obs=jnp.where(first, state.obs.astype(jnp.float32), health.utility_obs),
-        )
-        log_prior = agent.prior.log_prob(utilities)
-    if agent.kind == "dt":
-        weight = jnp.float32(1.0)
-        guidance = jnp.zeros(env.num_actions, jnp.float32)
-        logits = dt_logits(utilities, log_prior, agent.dt_action)
-    else:
-        weight = (
-            agent.schedule.weight(state.env_steps, state.minibatches)
-            if agent.kind == "dt-ppo"
-            else jnp.float32(0.0)
-        )
-        guidance = weight * log_prior if agent.kind == "dt-ppo" else jnp.zeros(env.num_actions)
-        logits = actor_logits(params, state.obs) + guidance
-    if agent.behaviour is None:
-        action = jax.random.categorical(act_key, logits)
-    else:  # an expert acts; PPO learns from its actions (the authors' IL PPO)
-        action = agent.behaviour(state.expert, state.obs)
-    log_prob = jax.nn.log_softmax(logits)[action]
+    health, utilities, utility = state.health, None, method.utility
+    if utility is not None:
+        utilities = utility(state.belief, state.obs, env_params)
+        health = _watch_utility(health, utilities, state)
+    decision = method.decide(
+        state.learner.params, state.obs, utilities, state.env_steps, state.minibatches
+    )
+    action = method.choose(act_key, decision, utilities)
+    log_prob = jax.nn.log_softmax(decision.logits)[action]
 
     ts = env.step(step_key, state.env_state, action, env_params)
-    belief = (
-        agent.utility.update(state.belief, state.obs, action, ts.obs, env_params)
-        if agent.uses_utility
-        else state.belief
-    )
+    belief = state.belief
+    if utility is not None:
+        belief = utility.update(state.belief, state.obs, action, ts.obs, env_params)
     done = ts.terminated | ts.truncated
     episode_return = state.episode_return + ts.reward
     episode_length = state.episode_length + 1
     env_steps = state.env_steps + 1
-    log = _record(state.log, done, episode_return, episode_length, weight, env_steps)
-
-    reset_obs, reset_state = env.reset(reset_key, env_params)
-    obs = jnp.where(done, reset_obs, ts.obs)
-    env_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
-    next_state = RunState(
-        state.learner,
-        env_state,
-        obs,
-        belief,
-        key,
-        env_steps,
-        state.minibatches,
-        jnp.where(done, 0.0, episode_return),
-        jnp.where(done, 0, episode_length),
-        log,
-        health,
-        state.expert,
+    log = _record(state.log, done, episode_return, episode_length, decision.weight, env_steps)
+    obs, env_state = _reset_where_done(done, ts, env, reset_key, env_params)
+    next_state = state._replace(
+        env_state=env_state,
+        obs=obs,
+        belief=belief,
+        key=key,
+        env_steps=env_steps,
+        episode_return=jnp.where(done, 0.0, episode_return),
+        episode_length=jnp.where(done, 0, episode_length),
+        log=log,
+        health=health,
     )
     transition = Transition(
-        state.obs, action, log_prob, ts.reward, done, ts.truncated, ts.obs, guidance
+        state.obs, action, log_prob, ts.reward, done, ts.truncated, ts.obs, decision.guidance
     )
     return next_state, transition
 
 
-def iteration(state: RunState, env_params: Any, env: Env, agent: AgentConfig) -> RunState:
-    """Collect one rollout of ``n_steps``; then one PPO update if the agent learns.
+def _watch_parameters(health: Health, learner: LearnerState, env_steps: jax.Array) -> Health:
+    """Record the first step after which the weights were not finite."""
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(learner)]))
+    first = (health.parameters_step < 0) & ~finite
+    return health._replace(
+        parameters_step=jnp.where(first, env_steps, health.parameters_step)
+    )
+
+
+def iteration(state: RunState, env_params: Any, env: Env, method: Method) -> RunState:
+    """Collect one rollout of ``n_steps``; then the method's update if it learns.
 
     A run that has completed its episodes is frozen (its state passes through unchanged), so
     its final weights do not depend on how long the other runs of the batch take.
     """
 
     def step(state, _):
-        return env_step(state, env, env_params, agent)
+        return env_step(state, env, env_params, method)
 
     active = state.log.count < state.log.returns.shape[0]
-    new, rollout = jax.lax.scan(step, state, length=agent.ppo.n_steps)
-    if agent.learns:
+    new, rollout = jax.lax.scan(step, state, length=method.ppo.n_steps)
+    if method.learns:
         key, update_key = jax.random.split(new.key)
-        batch = rollout_batch(rollout, new.learner.params, new.obs, agent.ppo)
-        if agent.kind == "se-ppo":
-            learner = fper_update(new.learner, batch, update_key, agent.ppo, agent.fper)
-        else:
-            learner = update(new.learner, batch, update_key, agent.ppo)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(learner)]))
-        health = new.health._replace(
-            parameters_step=jnp.where(
-                (new.health.parameters_step < 0) & ~finite,
-                new.env_steps,
-                new.health.parameters_step,
-            )
-        )
+        batch = rollout_batch(rollout, new.learner.params, new.obs, method.ppo)
+        learner = method.update(new.learner, batch, update_key)
         new = new._replace(
             learner=learner,
             key=key,
-            minibatches=new.minibatches + agent.ppo.minibatches_per_update,
-            health=health,
+            minibatches=new.minibatches + method.ppo.minibatches_per_update,
+            health=_watch_parameters(new.health, learner, new.env_steps),
         )
     return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, state)
 
@@ -260,14 +224,18 @@ class TrainResult:
 
     returns: np.ndarray
     lengths: np.ndarray
-    weights: np.ndarray
+    guidance_weights: np.ndarray
     end_steps: np.ndarray
     wall_times: np.ndarray  # seconds since training began, at the end of the episode's iteration
     env_steps: np.ndarray  # [runs]: steps each run took to finish its episodes
     compile_seconds: float
     train_seconds: float
-    iterations: int
     learners: LearnerState  # each run's final weights and optimiser state, stacked over runs
+    #: [runs]: env steps of the method's warm start (pretraining, demonstrations), not counted
+    #: in the episodes above.
+    pretrain_steps: np.ndarray
+    pretrain_seconds: float = 0.0
+    notes: dict[str, np.ndarray] = field(default_factory=dict)  # per-run warm-start values
 
     def take(self, runs: Sequence[int]) -> TrainResult:
         """The records of some runs only (costs are the whole batch's)."""
@@ -276,11 +244,13 @@ class TrainResult:
             self,
             returns=self.returns[index],
             lengths=self.lengths[index],
-            weights=self.weights[index],
+            guidance_weights=self.guidance_weights[index],
             end_steps=self.end_steps[index],
             wall_times=self.wall_times[index],
             env_steps=self.env_steps[index],
             learners=jax.tree.map(lambda x: x[index], self.learners),
+            pretrain_steps=self.pretrain_steps[index],
+            notes={name: values[index] for name, values in self.notes.items()},
         )
 
 
@@ -289,10 +259,10 @@ def stack_runs(runs: Sequence[Any]) -> Any:
     return jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *runs)
 
 
-def compile_iteration(env: Env, agent: AgentConfig, state: RunState, env_params: Any):
+def compile_iteration(env: Env, method: Method, state: RunState, env_params: Any):
     """AOT-compile the vmapped iteration for this batch shape; returns (compiled, seconds)."""
     start = time.perf_counter()
-    program = jax.jit(jax.vmap(lambda s, p: iteration(s, p, env, agent)), donate_argnums=0)
+    program = jax.jit(jax.vmap(lambda s, p: iteration(s, p, env, method)), donate_argnums=0)
     compiled = program.lower(state, env_params).compile()
     return compiled, time.perf_counter() - start
 
@@ -314,14 +284,14 @@ def _put(tree: Any, index: np.ndarray, part: Any) -> Any:
     return jax.tree.map(lambda x, y: x.at[index].set(y), tree, part)
 
 
-def _check_health(health: Health, seeds: Sequence[int], agent: AgentConfig) -> None:
+def _check_health(health: Health, seeds: Sequence[int], method: Method) -> None:
     """Raise TrainingError naming the seed, the step and the cause of the first NaN/inf."""
     utility_steps = np.asarray(health.utility_step)
     parameter_steps = np.asarray(health.parameters_step)
     for slot in np.flatnonzero(utility_steps >= 0):
         obs = np.asarray(health.utility_obs)[slot]
         raise TrainingError(
-            f"utility {agent.utility.name!r} returned a non-finite value on observation {obs} "
+            f"utility {method.utility.name!r} returned a non-finite value on observation {obs} "
             f"(run of seed {seeds[slot]}, env step {utility_steps[slot]})"
         )
     for slot in np.flatnonzero(parameter_steps >= 0):
@@ -331,55 +301,57 @@ def _check_health(health: Health, seeds: Sequence[int], agent: AgentConfig) -> N
         )
 
 
-def train(
-    env: Env,
-    agent: AgentConfig,
-    seeds: Sequence[int],
-    env_params: Sequence[Any],
-    episodes: int,
-    progress: Callable[[int, int], None] | None = None,
-    initial: LearnerState | None = None,
-    expert: Any = (),
-) -> TrainResult:
-    """Train one run per seed until each has completed ``episodes`` episodes.
+class _Clock:
+    """Wall time since training began, less compile time, stamped on each finished episode."""
 
-    ``env_params[i]`` configures run i (e.g. its maze); ``progress(done, total)`` is called
-    between iterations with the episodes completed by the slowest run. ``initial`` (stacked
-    over runs) starts each run from given weights and optimiser state instead of a fresh init.
-    ``expert`` (stacked over runs) is the data of ``agent.behaviour``, the expert that acts.
-    Finished runs are frozen, and dropped from the batch once half of it has finished.
+    def __init__(self, runs: int, episodes: int):
+        self.start = time.perf_counter()
+        self.compile_seconds = 0.0
+        self.wall_times = np.zeros((runs, episodes))
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start - self.compile_seconds
+
+    def stamp(self, slots: np.ndarray, counts: np.ndarray) -> None:
+        elapsed = self.elapsed()
+        episodes = self.wall_times.shape[1]
+        for run in slots:
+            fresh = (np.arange(episodes) < counts[run]) & (self.wall_times[run] == 0)
+            self.wall_times[run, fresh] = elapsed
+
+
+def train_from(
+    runs: Runs,
+    initial: LearnerState | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> TrainResult:
+    """The training program alone: each run from ``initial`` (stacked weights and optimiser
+    state) or a fresh init, until it has completed ``runs.episodes`` episodes.
+
+    ``progress(done, total)`` is called between iterations with the episodes completed by the
+    slowest run. Finished runs are frozen, and dropped from the batch once half of it is done.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if len(seeds) < 1 or len(seeds) != len(env_params):
-        raise ValueError("need at least one seed and one env params per seed")
-    if agent.uses_utility:
-        obs, _ = env.reset(jax.random.key(0), env_params[0])
-        check_utility(agent.utility, obs, env_params[0], env.num_actions)
-    all_params = stack_runs(env_params)
-    everything = init_runs(seeds, env, all_params, agent, episodes)
+    env, method, seeds, episodes = runs.env, runs.method, runs.seeds, runs.episodes
+    if method.utility is not None:
+        obs, _ = env.reset(jax.random.key(0), runs.env_params[0])
+        check_utility(method.utility, obs, runs.env_params[0], env.num_actions)
+    all_params = stack_runs(runs.env_params)
+    everything = init_runs(runs, all_params)
     if initial is not None:
         everything = everything._replace(learner=initial)  # the batch in flight is a copy
-    everything = everything._replace(expert=expert)
     slots = np.arange(len(seeds))  # the run held by each slot of the batch in flight
     state, params = _take(everything, slots), all_params
     programs: dict[int, Any] = {}
-    compile_seconds = 0.0
-    start = time.perf_counter()
-    wall_times = np.zeros((len(seeds), episodes))
+    clock = _Clock(len(seeds), episodes)
     counts = np.zeros(len(seeds), dtype=np.int64)
-    iterations = 0
     while counts.min() < episodes:
         if len(slots) not in programs:
-            programs[len(slots)], seconds = compile_iteration(env, agent, state, params)
-            compile_seconds += seconds
+            programs[len(slots)], seconds = compile_iteration(env, method, state, params)
+            clock.compile_seconds += seconds
         state = programs[len(slots)](state, params)
-        _check_health(state.health, [seeds[run] for run in slots], agent)
+        _check_health(state.health, [seeds[run] for run in slots], method)
         counts[slots] = np.minimum(np.asarray(state.log.count), episodes)
-        elapsed = time.perf_counter() - start - compile_seconds
-        for run in slots:
-            wall_times[run, (np.arange(episodes) < counts[run]) & (wall_times[run] == 0)] = elapsed
-        iterations += 1
+        clock.stamp(slots, counts)
         if progress is not None:
             progress(int(counts.min()), episodes)
         active = np.flatnonzero(counts < episodes)
@@ -394,12 +366,30 @@ def train(
     return TrainResult(
         returns=log.returns,
         lengths=log.lengths,
-        weights=log.weights,
+        guidance_weights=log.guidance_weights,
         end_steps=log.end_steps,
-        wall_times=wall_times,
+        wall_times=clock.wall_times,
         env_steps=log.end_steps[:, -1],
-        compile_seconds=compile_seconds,
-        train_seconds=time.perf_counter() - start - compile_seconds,
-        iterations=iterations,
+        compile_seconds=clock.compile_seconds,
+        train_seconds=clock.elapsed(),
         learners=everything.learner,
+        pretrain_steps=np.zeros(len(seeds), dtype=np.int64),
+    )
+
+
+def train(runs: Runs, progress: Callable[[int, int], None] | None = None) -> TrainResult:
+    """Train ``runs``: the method's warm start (if it has one), then the counted episodes.
+
+    Only the episodes after the warm start are in the result's records; the warm start's
+    steps, time and per-run notes (e.g. IL PPO's agreement with its expert) come with them.
+    """
+    warm: WarmStart | None = runs.method.warm_start(runs)
+    if warm is None:
+        return train_from(runs, progress=progress)
+    result = train_from(runs, warm.learners, progress)
+    return replace(
+        result,
+        pretrain_steps=np.asarray(warm.steps, dtype=np.int64),
+        pretrain_seconds=warm.seconds,
+        notes=warm.notes,
     )

@@ -1,14 +1,14 @@
-"""Executors: where the grid's tasks train. Results always come back to the driver process,
+"""Executors: where the grid's jobs train. Results always come back to the driver process,
 which alone writes the results store, so resume and crash safety are the same everywhere.
 
-- :class:`InProcessExecutor` (the default): one task after another in this process.
+- :class:`InProcessExecutor` (the default): one job after another in this process.
 - :class:`ProcessExecutor`: a pool of worker processes on this machine, each pinned to one core
   with single-threaded XLA. Small batched matmuls do not scale across threads as well as across
   processes: on 2 cores two such workers train about 1.5x faster than one two-threaded process.
   The numbers are identical either way (tested).
-- :class:`RayExecutor`: each task is a Ray task (one CPU, single-threaded XLA) on a local Ray
-  instance or a cluster; failed or lost tasks are retried, then reported, and the other
-  tasks' cells are kept.
+- :class:`RayExecutor`: each job is a Ray task (one CPU, single-threaded XLA) on a local Ray
+  instance or a cluster; failed or lost jobs are retried, then reported, and the other
+  jobs' cells are kept.
 """
 
 from __future__ import annotations
@@ -25,22 +25,23 @@ from typing import Protocol
 
 import jax
 
-from dtguided.experiments.grid import CellOutcome, Task, execute
+from dtguided.experiments.jobs import Job, execute
+from dtguided.experiments.store import CellData
 
 Progress = Callable[[str, int, int], None] | None
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 class Executor(Protocol):
-    def run(self, tasks: Sequence[Task], progress: Progress) -> Iterator[list[CellOutcome]]:
-        """Yield each task's outcomes as soon as that task completes (any order)."""
+    def run(self, jobs: Sequence[Job], progress: Progress) -> Iterator[list[CellData]]:
+        """Yield each job's finished cells as soon as that job completes (any order)."""
         ...
 
 
 class InProcessExecutor:
-    def run(self, tasks: Sequence[Task], progress: Progress) -> Iterator[list[CellOutcome]]:
-        for task in tasks:
-            yield execute(task, progress)
+    def run(self, jobs: Sequence[Job], progress: Progress) -> Iterator[list[CellData]]:
+        for job in jobs:
+            yield execute(job, progress)
 
 
 _worker_progress: multiprocessing.Queue | None = None
@@ -58,13 +59,13 @@ def pin_worker(cores: list[int], counter, messages) -> None:
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SINGLE_THREAD_XLA}".strip()
 
 
-def _run_in_worker(task: Task) -> list[CellOutcome]:
+def _run_in_worker(job: Job) -> list[CellData]:
     def report(name: str, done: int, total: int) -> None:
         if _worker_progress is not None:
             _worker_progress.put((name, done, total))
 
     try:
-        return execute(task, report)
+        return execute(job, report)
     finally:
         _return_memory()
 
@@ -73,8 +74,7 @@ def _return_memory() -> None:
     """Give a finished job's memory back to the OS before the worker takes the next job.
 
     Without this a worker keeps the high-water mark of every job it ran (JAX's caches of
-    compiled programs, and freed heap that glibc keeps): measured over three maze jobs in one
-    process, 1.3 GB held afterwards against 0.34 GB with it.
+    compiled programs, and freed heap that glibc keeps): benchmarks/RESULTS.md has the numbers.
     """
     gc.collect()
     jax.clear_caches()
@@ -97,19 +97,19 @@ class ProcessExecutor:
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
 
-    def run(self, tasks: Sequence[Task], progress: Progress) -> Iterator[list[CellOutcome]]:
-        if not tasks:
+    def run(self, jobs: Sequence[Job], progress: Progress) -> Iterator[list[CellData]]:
+        if not jobs:
             return
         context = multiprocessing.get_context("spawn")
         messages = context.Queue()
         counter = context.Value("i", 0)
         with ProcessPoolExecutor(
-            min(self.workers, len(tasks)),
+            min(self.workers, len(jobs)),
             mp_context=context,
             initializer=pin_worker,
             initargs=(self.cores, counter, messages),
         ) as pool:
-            pending = {pool.submit(_run_in_worker, task) for task in tasks}
+            pending = {pool.submit(_run_in_worker, job) for job in jobs}
             while pending:
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 _drain(messages, progress)
@@ -128,24 +128,24 @@ def _drain(messages, progress: Progress) -> None:
             progress(name, done, total)
 
 
-class GridTaskError(RuntimeError):
-    """Some tasks failed after their retries; the cells of the other tasks were stored."""
+class GridJobError(RuntimeError):
+    """Some jobs failed after their retries; the cells of the other jobs were stored."""
 
-    def __init__(self, failures: list[tuple[Task, BaseException]]):
+    def __init__(self, failures: list[tuple[Job, BaseException]]):
         self.failures = failures
         lines = [
-            f"{task.name} {list(task.sizes)}: {type(error).__name__}: {error}"
-            for task, error in failures
+            f"{job.name} {list(job.pending)}: {type(error).__name__}: {error}"
+            for job, error in failures
         ]
-        super().__init__(f"{len(failures)} task(s) failed after retries: " + "; ".join(lines))
+        super().__init__(f"{len(failures)} job(s) failed after retries: " + "; ".join(lines))
 
 
 class RayExecutor:
-    """Run tasks as Ray tasks; results come back to the driver, which writes the store.
+    """Run jobs as Ray tasks; results come back to the driver, which writes the store.
 
     ``address``: a cluster to join (``"auto"``, ``"ray://host:10001"``), or None to start a local
-    instance. ``retries``: how often a task that raised or whose worker died is run again.
-    ``function`` is what a task runs (tests replace it to inject failures).
+    instance. ``retries``: how often a job that raised or whose worker died is run again.
+    ``function`` is what a job runs (tests replace it to inject failures).
     """
 
     def __init__(
@@ -153,17 +153,17 @@ class RayExecutor:
         address: str | None = None,
         retries: int = 2,
         cpus_per_task: int = 1,
-        function: Callable[[Task], list[CellOutcome]] = execute,
+        function: Callable[[Job], list[CellData]] = execute,
     ):
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
         self.address, self.retries, self.cpus = address, retries, cpus_per_task
         self.function = function
 
-    def run(self, tasks: Sequence[Task], progress: Progress) -> Iterator[list[CellOutcome]]:
+    def run(self, jobs: Sequence[Job], progress: Progress) -> Iterator[list[CellData]]:
         import ray
 
-        if not tasks:
+        if not jobs:
             return
         if not ray.is_initialized():
             ray.init(
@@ -175,19 +175,19 @@ class RayExecutor:
         remote = ray.remote(num_cpus=self.cpus, max_retries=self.retries, retry_exceptions=True)(
             self.function
         )
-        pending = {remote.remote(task): task for task in tasks}
-        failures: list[tuple[Task, BaseException]] = []
+        pending = {remote.remote(job): job for job in jobs}
+        failures: list[tuple[Job, BaseException]] = []
         while pending:
             finished, _ = ray.wait(list(pending), num_returns=1)
             for ref in finished:
-                task = pending.pop(ref)
+                job = pending.pop(ref)
                 try:
                     outcomes = ray.get(ref)
-                except Exception as error:  # reported below, after the other tasks finish
-                    failures.append((task, getattr(error, "cause", None) or error))
+                except Exception as error:  # reported below, after the other jobs finish
+                    failures.append((job, getattr(error, "cause", None) or error))
                     continue
                 if progress is not None:
-                    progress(task.name, task.spec.episodes, task.spec.episodes)
+                    progress(job.name, job.episodes, job.episodes)
                 yield outcomes
         if failures:
-            raise GridTaskError(failures)
+            raise GridJobError(failures)

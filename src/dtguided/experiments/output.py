@@ -17,7 +17,9 @@ import numpy as np
 import dtguided
 from dtguided.algos.train import TrainResult
 
-EPISODE_COLUMNS = ("seed", "episode", "return", "length", "weight", "end_step", "wall_time")
+EPISODE_COLUMNS = (
+    "seed", "episode", "return", "length", "guidance_weight", "end_step", "wall_time"
+)
 
 
 def check_output_dir(path: Path) -> None:
@@ -72,7 +74,7 @@ def write_run(path: Path, seeds: Sequence[int], result: TrainResult, meta: dict[
                         episode,
                         f"{result.returns[run, episode]:.6g}",
                         result.lengths[run, episode],
-                        f"{result.weights[run, episode]:.6g}",
+                        f"{result.guidance_weights[run, episode]:.6g}",
                         result.end_steps[run, episode],
                         f"{result.wall_times[run, episode]:.4f}",
                     )
@@ -82,6 +84,10 @@ def write_run(path: Path, seeds: Sequence[int], result: TrainResult, meta: dict[
         **meta,
         "seeds": list(seeds),
         "env_steps": result.env_steps.tolist(),
+        "pretrain_steps": result.pretrain_steps.tolist(),
+        "pretrain_seconds": result.pretrain_seconds,
+        **{name: [None if np.isnan(v) else float(v) for v in values]
+           for name, values in result.notes.items()},
         "compile_seconds": result.compile_seconds,
         "train_seconds": result.train_seconds,
         "versions": versions(),

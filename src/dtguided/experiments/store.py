@@ -1,69 +1,98 @@
 """The embedded results store: one DuckDB file with ``cells``, ``runs`` and ``episodes``.
 
-A cell (one agent on one problem, all its seeds) is written in a single transaction when it
-completes, so a reader never sees part of a cell and an interrupted grid loses at most the cells
-in flight. DuckDB locks the file for one writing process; a second one gets a clear refusal.
+A cell (one method on one problem variant under one preset, all its seeds) is written in a
+single transaction when it completes, so a reader never sees part of a cell and an interrupted
+grid loses at most the cells in flight. DuckDB locks the file for one writing process; a second
+one gets a clear refusal. Columns are generic: a problem's name and its variant (the maze's
+size, or NULL). A store of schema version 1 (``env``, ``maze_size``, ``agent``) is migrated in
+place when opened for writing, and refused with that advice when opened read-only.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import duckdb
 import numpy as np
 import pandas as pd
 
-if TYPE_CHECKING:
-    from dtguided.experiments.grid import CellOutcome
-
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 STORE_NAME = "results.duckdb"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key VARCHAR PRIMARY KEY, value VARCHAR);
 CREATE TABLE IF NOT EXISTS cells (
-    cell_hash VARCHAR PRIMARY KEY, env VARCHAR, maze_size INTEGER, agent VARCHAR,
+    cell_hash VARCHAR PRIMARY KEY, problem VARCHAR, variant INTEGER, method VARCHAR,
     preset VARCHAR, seeds INTEGER, episodes INTEGER, config VARCHAR, versions VARCHAR,
     wall_seconds DOUBLE, compile_seconds DOUBLE, pretrain_seconds DOUBLE, env_steps BIGINT,
     created_at TIMESTAMP DEFAULT current_timestamp
 );
 CREATE TABLE IF NOT EXISTS runs (
-    run_id VARCHAR PRIMARY KEY, cell_hash VARCHAR, env VARCHAR, maze_size INTEGER,
-    agent VARCHAR, preset VARCHAR, seed INTEGER, env_steps BIGINT, pretrain_steps BIGINT,
-    wall_seconds DOUBLE
+    run_id VARCHAR PRIMARY KEY, cell_hash VARCHAR, problem VARCHAR, variant INTEGER,
+    method VARCHAR, preset VARCHAR, seed INTEGER, env_steps BIGINT, pretrain_steps BIGINT,
+    wall_seconds DOUBLE, notes VARCHAR
 );
 CREATE TABLE IF NOT EXISTS episodes (
-    run_id VARCHAR, episode INTEGER, "return" DOUBLE, length INTEGER, weight DOUBLE,
+    run_id VARCHAR, episode INTEGER, "return" DOUBLE, length INTEGER, guidance_weight DOUBLE,
     end_step BIGINT, wall_time DOUBLE
 );
 """
 
+#: Version 1 -> 2: the maze-shaped columns become generic ones; runs gain their notes.
+_MIGRATE_FROM_1 = """
+ALTER TABLE cells RENAME COLUMN env TO problem;
+ALTER TABLE cells RENAME COLUMN maze_size TO variant;
+ALTER TABLE cells RENAME COLUMN agent TO method;
+ALTER TABLE runs RENAME COLUMN env TO problem;
+ALTER TABLE runs RENAME COLUMN maze_size TO variant;
+ALTER TABLE runs RENAME COLUMN agent TO method;
+ALTER TABLE runs ADD COLUMN notes VARCHAR;
+ALTER TABLE episodes RENAME COLUMN weight TO guidance_weight;
+UPDATE meta SET value = '2' WHERE key = 'schema_version';
+"""
+
+#: The columns of every stored episode, joined with its run (what ``episodes()`` returns).
+EPISODE_COLUMNS = (
+    "problem",
+    "variant",
+    "method",
+    "preset",
+    "seed",
+    "episode",
+    "return",
+    "length",
+    "guidance_weight",
+    "end_step",
+    "wall_time",
+)
+
 
 class StoreError(Exception):
-    """The store cannot be used: corrupt, from a newer version, or locked."""
+    """The store cannot be used: corrupt, from another version, or locked."""
 
 
 @dataclass(frozen=True)
 class CellKey:
-    env: str
-    maze_size: int | None
-    agent: str
+    """What identifies a cell: rerunning a grid skips every cell whose key is stored."""
+
+    problem: str
+    variant: int | None
+    method: str
     preset: str
     seeds: tuple[int, ...]
     episodes: int
-    config: str  # the agent's full configuration as canonical JSON
+    config: str  # the method's full configuration as canonical JSON
 
     @property
     def hash(self) -> str:
         text = json.dumps(
             [
-                self.env,
-                self.maze_size,
-                self.agent,
+                self.problem,
+                self.variant,
+                self.method,
                 self.preset,
                 self.seeds,
                 self.episodes,
@@ -73,18 +102,104 @@ class CellKey:
         )
         return hashlib.sha256(text.encode()).hexdigest()[:20]
 
+    @property
+    def name(self) -> str:
+        variant = "" if self.variant is None else f" {self.variant}"
+        return f"{self.method} on {self.problem}{variant} ({self.preset})"
+
+
+@dataclass
+class CellData:
+    """A finished cell as plain NumPy data (``[runs, episodes]`` and ``[runs]``), for the store."""
+
+    key: CellKey
+    returns: np.ndarray
+    lengths: np.ndarray
+    guidance_weights: np.ndarray
+    end_steps: np.ndarray
+    wall_times: np.ndarray
+    env_steps: np.ndarray
+    pretrain_steps: np.ndarray
+    wall_seconds: float
+    compile_seconds: float
+    pretrain_seconds: float
+    versions: dict
+    notes: dict[str, np.ndarray] = field(default_factory=dict)  # per-run values, e.g. agreement
+
+    def run_notes(self) -> list[str | None]:
+        """Each run's notes as JSON (NaN as null), or None where there are none."""
+        if not self.notes:
+            return [None] * len(self.key.seeds)
+        return [
+            json.dumps({k: _plain(v[run]) for k, v in self.notes.items()})
+            for run in range(len(self.key.seeds))
+        ]
+
+
+def _plain(value) -> float | None:
+    value = float(value)
+    return None if np.isnan(value) else value
+
+
+def _runs_frame(data: CellData) -> pd.DataFrame:
+    key = data.key
+    return pd.DataFrame(
+        {
+            "run_id": [f"{key.hash}-{seed}" for seed in key.seeds],
+            "cell_hash": key.hash,
+            "problem": key.problem,
+            "variant": pd.array([key.variant] * len(key.seeds), dtype="Int32"),
+            "method": key.method,
+            "preset": key.preset,
+            "seed": list(key.seeds),
+            "env_steps": data.env_steps.astype(np.int64),
+            "pretrain_steps": np.asarray(data.pretrain_steps, dtype=np.int64),
+            "wall_seconds": data.wall_seconds,
+            "notes": data.run_notes(),
+        }
+    )
+
+
+def _episodes_frame(data: CellData, run_ids: np.ndarray) -> pd.DataFrame:
+    n_runs, n_episodes = data.returns.shape
+    return pd.DataFrame(
+        {
+            "run_id": np.repeat(run_ids, n_episodes),
+            "episode": np.tile(np.arange(n_episodes), n_runs),
+            "return": data.returns.ravel().astype(np.float64),
+            "length": data.lengths.ravel(),
+            "guidance_weight": data.guidance_weights.ravel().astype(np.float64),
+            "end_step": data.end_steps.ravel().astype(np.int64),
+            "wall_time": data.wall_times.ravel(),
+        }
+    )
+
 
 class Store:
-    """Open (creating if needed) the store in folder ``path``."""
+    """Open (creating if needed) the store in folder ``path``.
+
+    ``migrated_from`` is the schema version it had when it was migrated on opening (else None).
+    """
 
     def __init__(self, path: Path, read_only: bool = False):
         self.file = Path(path) / STORE_NAME
+        self.migrated_from: int | None = None
         if read_only and not self.file.exists():
             raise StoreError(f"no results store at {str(self.file)!r}")
         if not read_only:
             self.file.parent.mkdir(parents=True, exist_ok=True)
+        self.con = self._connect(read_only)
+        if not read_only and self._version() is None:
+            self.con.execute(_SCHEMA)
+            self.con.execute(
+                "INSERT INTO meta VALUES ('schema_version', ?) ON CONFLICT DO NOTHING",
+                [str(SCHEMA_VERSION)],
+            )
+        self._check_version(read_only)
+
+    def _connect(self, read_only: bool) -> duckdb.DuckDBPyConnection:
         try:
-            self.con = duckdb.connect(str(self.file), read_only=read_only)
+            return duckdb.connect(str(self.file), read_only=read_only)
         except duckdb.IOException as error:
             if "lock" in str(error).lower():
                 raise StoreError(
@@ -94,20 +209,31 @@ class Store:
             raise StoreError(f"results store {str(self.file)!r} is unreadable: {error}") from error
         except duckdb.Error as error:
             raise StoreError(f"results store {str(self.file)!r} is corrupt: {error}") from error
-        if not read_only:
-            self.con.execute(_SCHEMA)
-            self.con.execute(
-                "INSERT INTO meta VALUES ('schema_version', ?) ON CONFLICT DO NOTHING",
-                [str(SCHEMA_VERSION)],
-            )
-        self._check_version()
 
-    def _check_version(self) -> None:
+    def _version(self) -> int | None:
+        """The stored schema version (None: a new, empty file)."""
         try:
+            tables = {row[0] for row in self.con.execute("SHOW TABLES").fetchall()}
+            if "meta" not in tables:
+                return None
             row = self.con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
         except duckdb.Error as error:
             raise StoreError(f"results store {str(self.file)!r} is corrupt: {error}") from error
-        version = int(row[0]) if row else None
+        return int(row[0]) if row else None
+
+    def _check_version(self, read_only: bool) -> None:
+        version = self._version()
+        if version == 1 and not read_only:
+            self.con.begin()
+            self.con.execute(_MIGRATE_FROM_1)
+            self.con.commit()
+            self.migrated_from, version = 1, SCHEMA_VERSION
+        if version == 1:
+            raise StoreError(
+                f"results store {str(self.file)!r} has schema version 1 (dtguided before the "
+                f"problem and method registries); run 'dtguided migrate {self.file.parent}' "
+                "to upgrade it in place"
+            )
         if version != SCHEMA_VERSION:
             raise StoreError(
                 f"results store {str(self.file)!r} has schema version {version}; this dtguided "
@@ -127,60 +253,34 @@ class Store:
         row = self.con.execute("SELECT 1 FROM cells WHERE cell_hash = ?", [key.hash]).fetchone()
         return row is not None
 
-    def write_cell(self, outcome: CellOutcome) -> None:
+    def write_cell(self, data: CellData) -> None:
         """The cell's row, its runs and their episodes, in one transaction."""
-        key = outcome.key
-        cell = key.hash
-        runs = pd.DataFrame(
-            {
-                "run_id": [f"{cell}-{seed}" for seed in key.seeds],
-                "cell_hash": cell,
-                "env": key.env,
-                "maze_size": key.maze_size,
-                "agent": key.agent,
-                "preset": key.preset,
-                "seed": list(key.seeds),
-                "env_steps": outcome.env_steps.astype(np.int64),
-                "pretrain_steps": np.asarray(outcome.pretrain_steps, dtype=np.int64),
-                "wall_seconds": outcome.wall_seconds,
-            }
-        )
-        n_runs, n_episodes = outcome.returns.shape
-        episodes = pd.DataFrame(
-            {
-                "run_id": np.repeat(runs["run_id"].to_numpy(), n_episodes),
-                "episode": np.tile(np.arange(n_episodes), n_runs),
-                "return": outcome.returns.ravel().astype(np.float64),
-                "length": outcome.lengths.ravel(),
-                "weight": outcome.weights.ravel().astype(np.float64),
-                "end_step": outcome.end_steps.ravel().astype(np.int64),
-                "wall_time": outcome.wall_times.ravel(),
-            }
-        )
+        runs = _runs_frame(data)
+        episodes = _episodes_frame(data, runs["run_id"].to_numpy())
         self.con.begin()
         try:
             self.con.register("runs_frame", runs)
             self.con.register("episodes_frame", episodes)
-            self.con.execute("INSERT INTO runs SELECT * FROM runs_frame")
-            self.con.execute("INSERT INTO episodes SELECT * FROM episodes_frame")
+            self.con.execute("INSERT INTO runs BY NAME SELECT * FROM runs_frame")
+            self.con.execute("INSERT INTO episodes BY NAME SELECT * FROM episodes_frame")
             self.con.execute(
-                "INSERT INTO cells (cell_hash, env, maze_size, agent, preset, seeds, episodes, "
-                "config, versions, wall_seconds, compile_seconds, pretrain_seconds, env_steps) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO cells (cell_hash, problem, variant, method, preset, seeds, "
+                "episodes, config, versions, wall_seconds, compile_seconds, pretrain_seconds, "
+                "env_steps) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [
-                    cell,
-                    key.env,
-                    key.maze_size,
-                    key.agent,
-                    key.preset,
-                    len(key.seeds),
-                    key.episodes,
-                    key.config,
-                    json.dumps(outcome.versions),
-                    outcome.wall_seconds,
-                    outcome.compile_seconds,
-                    outcome.pretrain_seconds,
-                    int(outcome.env_steps.sum()),
+                    data.key.hash,
+                    data.key.problem,
+                    data.key.variant,
+                    data.key.method,
+                    data.key.preset,
+                    len(data.key.seeds),
+                    data.key.episodes,
+                    data.key.config,
+                    json.dumps(data.versions),
+                    data.wall_seconds,
+                    data.compile_seconds,
+                    data.pretrain_seconds,
+                    int(data.env_steps.sum()),
                 ],
             )
             self.con.commit()
@@ -192,15 +292,22 @@ class Store:
             self.con.unregister("episodes_frame")
 
     def episodes(self) -> pd.DataFrame:
-        """Every episode joined with its run's env, maze size, agent, preset and seed."""
+        """Every episode joined with its run's problem, variant, method, preset and seed."""
         return self.con.execute(
-            'SELECT r.env, r.maze_size, r.agent, r.preset, r.seed, e.episode, e."return", '
-            "e.length, e.weight, e.end_step, e.wall_time FROM episodes e JOIN runs r USING "
-            "(run_id) ORDER BY r.env, r.maze_size, r.agent, r.preset, r.seed, e.episode"
+            'SELECT r.problem, r.variant, r.method, r.preset, r.seed, e.episode, e."return", '
+            "e.length, e.guidance_weight, e.end_step, e.wall_time FROM episodes e JOIN runs r "
+            "USING (run_id) ORDER BY r.problem, r.variant, r.method, r.preset, r.seed, e.episode"
+        ).df()
+
+    def runs(self) -> pd.DataFrame:
+        return self.con.execute(
+            "SELECT * FROM runs ORDER BY problem, variant, method, preset, seed"
         ).df()
 
     def cells(self) -> pd.DataFrame:
-        return self.con.execute("SELECT * FROM cells ORDER BY env, maze_size, agent, preset").df()
+        return self.con.execute(
+            "SELECT * FROM cells ORDER BY problem, variant, method, preset"
+        ).df()
 
     def export(self, folder: Path, fmt: str) -> Path:
         """Write the joined episodes as ``episodes.csv`` or ``episodes.parquet`` in ``folder``."""

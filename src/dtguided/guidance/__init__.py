@@ -1,28 +1,24 @@
-"""The decision-theory side: utilities, priors and guidance weight schedules."""
+"""The decision-theory side: utilities, priors, guidance weight schedules and their fusion."""
 
+from dtguided.guidance.fusion import fuse, guidance_term
+from dtguided.guidance.knowledge import DTAction, Knowledge
 from dtguided.guidance.priors import LOG_FLOOR, Prior
 from dtguided.guidance.schedules import GuidanceSchedule, constant, exponential, linear, per_call
-from dtguided.guidance.utilities import (
-    EXIT_UTILITY,
-    Utility,
-    cartpole_utility,
-    check_utility,
-    maze_utility,
-    stateless,
-)
+from dtguided.guidance.utilities import Utility, check_utility, stateless
 
 __all__ = [
-    "EXIT_UTILITY",
     "LOG_FLOOR",
+    "DTAction",
     "GuidanceSchedule",
+    "Knowledge",
     "Prior",
     "Utility",
-    "cartpole_utility",
     "check_utility",
     "constant",
     "exponential",
+    "fuse",
+    "guidance_term",
     "linear",
-    "maze_utility",
     "per_call",
     "stateless",
 ]

@@ -1,0 +1,181 @@
+"""The method seam: what every way of training an agent provides, and the registry of methods.
+
+A *method* is one frozen dataclass per algorithm (its configuration), with one function per
+role that the generic training program calls (Rejax's shape):
+
+- :meth:`Method.decide`: inside the jitted step, the logits it acts from, the guidance term
+  stored with the transition and the guidance weight in force;
+- :meth:`Method.choose`: the action (a sample from those logits unless the method says else);
+- :meth:`Method.update`: inside the jitted iteration, what it learns from a rollout;
+- :meth:`Method.warm_start`: on the host, before training, what it does first (cloning an
+  expert, pretraining on another problem), with what that cost;
+- :meth:`Method.configure`: the method as a preset configures it on a problem.
+
+A method is registered once (:func:`register_method`) with its name, label and colour; the
+grid, the store, the report and the command line read the registry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
+
+import jax
+import numpy as np
+
+from dtguided.algos.ppo import Batch, LearnerState, PPOConfig, update
+from dtguided.envs.base import Env
+from dtguided.guidance.knowledge import Knowledge
+from dtguided.guidance.utilities import Utility
+
+if TYPE_CHECKING:
+    from dtguided.algos.imitation import Expert
+
+
+class Decision(NamedTuple):
+    """What a method makes of one observation."""
+
+    logits: jax.Array  # the policy that acts (and that the transition's log-prob is under)
+    guidance: jax.Array  # [num_actions]: stored with the transition, added to the actor's logits
+    weight: jax.Array  # the guidance weight w in force (logged with each episode)
+
+
+class Source(Protocol):
+    """What a method may ask of the problem it trains on (``dtguided.problems.Problem``)."""
+
+    name: str
+    has_expert: bool
+
+    def knowledge(self, preset: str) -> Knowledge: ...
+
+    def params(self, env: Env, variant: int | None, seed: int) -> Any: ...
+
+    def expert(self, env: Env, ppo: PPOConfig) -> Expert | None: ...
+
+    def pretrain_variant(self, variant: int | None) -> int | None: ...
+
+
+@dataclass(frozen=True)
+class Runs:
+    """One method trained once per seed: the value every training entry point takes.
+
+    ``env_params[i]`` configures run i (its maze, say). ``problem`` and ``variants`` (one per
+    run) say where the runs come from, for the warm starts that need more of the problem (an
+    expert, a pretraining task); runs built by hand on a bare env can leave them out.
+    """
+
+    env: Env
+    method: Method
+    seeds: tuple[int, ...]
+    env_params: tuple[Any, ...]
+    episodes: int
+    problem: Source | None = None
+    variants: tuple[int | None, ...] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
+        object.__setattr__(self, "env_params", tuple(self.env_params))
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if len(self.seeds) < 1 or len(self.seeds) != len(self.env_params):
+            raise ValueError("need at least one seed and one env params per seed")
+        if self.variants is not None and len(self.variants) != len(self.seeds):
+            raise ValueError("need one variant per seed")
+
+
+@dataclass
+class WarmStart:
+    """Each run's weights after a method's warm start, and what the warm start cost."""
+
+    learners: LearnerState  # stacked over runs
+    steps: np.ndarray  # [runs]: environment steps spent before the counted episodes
+    seconds: float
+    notes: dict[str, np.ndarray] = field(default_factory=dict)  # per-run values worth storing
+
+
+class Method:
+    """Defaults shared by the methods: a PPO learner that acts from its own logits.
+
+    Subclasses are frozen dataclasses with at least a ``ppo: PPOConfig`` field, and set the
+    class attributes below.
+    """
+
+    name: ClassVar[str]
+    label: ClassVar[str]
+    colour: ClassVar[str] = "tab:gray"
+    hatch: ClassVar[str] = ""
+    summary: ClassVar[str] = ""
+    learns: ClassVar[bool] = True
+    ppo: PPOConfig
+    #: The utility the training loop evaluates at every step (None: it needs none).
+    utility: Utility | None = None
+
+    def decide(
+        self, params: Any, obs: jax.Array, utilities: jax.Array | None, env_steps, minibatches
+    ) -> Decision:
+        raise NotImplementedError
+
+    def choose(self, key: jax.Array, decision: Decision, utilities: jax.Array | None):
+        del utilities
+        return jax.random.categorical(key, decision.logits)
+
+    def update(self, learner: LearnerState, batch: Batch, key: jax.Array) -> LearnerState:
+        return update(learner, batch, key, self.ppo)
+
+    def warm_start(self, runs: Runs) -> WarmStart | None:
+        del runs
+        return None
+
+    @classmethod
+    def check(cls, problem: Source, variant: int | None) -> None:
+        """Raise ValueError (one line) if this method cannot run on that problem."""
+        del problem, variant
+
+    @classmethod
+    def configure(cls, problem: Source, preset: str) -> Method:
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        """The configuration as plain JSON-able data (utilities by their names)."""
+        return {"method": self.name, **_plain(self)}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Utility):
+        return value.name
+    if hasattr(value, "__dataclass_fields__"):
+        return {name: _plain(getattr(value, name)) for name in value.__dataclass_fields__}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+_METHODS: dict[str, type[Method]] = {}
+
+
+def register_method(method: type[Method]) -> type[Method]:
+    """Register a method class under its ``name`` (usable as a class decorator)."""
+    for attribute in ("name", "label"):
+        if not isinstance(getattr(method, attribute, None), str):
+            raise ValueError(f"a method needs a class attribute {attribute!r} (a string)")
+    if method.name in _METHODS and _METHODS[method.name] is not method:
+        raise ValueError(f"a method named {method.name!r} is already registered")
+    _METHODS[method.name] = method
+    return method
+
+
+def method_names() -> tuple[str, ...]:
+    """The registered methods, in registration order (the paper's legend order first)."""
+    return tuple(_METHODS)
+
+
+def get_method(name: str) -> type[Method]:
+    if name not in _METHODS:
+        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(_METHODS)}")
+    return _METHODS[name]
+
+
+def configure(name: str, problem: Source, preset: str = "paper") -> Method:
+    """The method ``name`` as ``preset`` configures it on ``problem``."""
+    return get_method(name).configure(problem, preset)
+

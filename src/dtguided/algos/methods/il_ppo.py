@@ -1,0 +1,118 @@
+"""IL PPO: a warm start from the problem's expert, then normal PPO from the warm weights."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dtguided.algos.imitation import (
+    DEMO_EPISODES,
+    Expert,
+    agreement,
+    behaviour_clone,
+    demonstrate,
+)
+from dtguided.algos.method import Decision, Runs, Source, WarmStart, register_method
+from dtguided.algos.methods.ppo import PPO, network_decision
+from dtguided.algos.presets import check_preset, learner_ppo
+from dtguided.algos.train import init_learners, stack_runs, train_from
+from dtguided.guidance.utilities import Utility
+
+_DEMO_STREAM = 0x64656D6F
+
+
+@dataclass(frozen=True)
+class ExpertActs(PPO):
+    """PPO updated on rollouts in which the expert acts (the authors' warm start); the
+    transitions' log-probs are the network's own. Not registered: a part of IL PPO."""
+
+    name = "il-ppo-expert-rollouts"
+    label = "IL PPO warm start"
+    utility: Utility | None = None
+
+    def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
+        del utilities, env_steps, minibatches
+        return network_decision(params, obs)
+
+    def choose(self, key, decision, utilities):
+        del key, decision
+        return jnp.argmax(utilities)
+
+
+def clone(runs: Runs, expert: Expert, config) -> tuple:
+    """Each run demonstrates its expert and clones it: (learners, agreement, demo steps)."""
+    keys = jnp.stack([jax.random.fold_in(jax.random.key(s), _DEMO_STREAM) for s in runs.seeds])
+    learners = init_learners(runs.seeds, runs.env, config)
+    stacked_params = stack_runs(runs.env_params)
+    steps = DEMO_EPISODES * expert.episode_steps
+
+    @jax.jit
+    def prepare(keys, beliefs, stacked_params, learners):
+        def one(key, belief, env_params, learner):
+            demo_key, clone_key = jax.random.split(key)
+            demos = demonstrate(
+                demo_key, belief, env_params, runs.env, expert.utility, DEMO_EPISODES, steps
+            )
+            learner = behaviour_clone(learner, demos, clone_key, config)
+            return learner, agreement(learner.params, demos), jnp.sum(demos.mask)
+
+        return jax.vmap(one)(keys, beliefs, stacked_params, learners)
+
+    beliefs = jax.jit(jax.vmap(expert.utility.init))(stacked_params)
+    learners, agree, demo_steps = prepare(keys, beliefs, stacked_params, learners)
+    return jax.block_until_ready(learners), np.asarray(agree), np.asarray(demo_steps)
+
+
+@register_method
+@dataclass(frozen=True)
+class ILPPO(PPO):
+    """``imitation="clone"``: behaviour cloning on ``DEMO_EPISODES`` demonstrations (the
+    paper); ``"expert-rollouts"`` (the authors' code): ``DEMO_EPISODES`` episodes in which the
+    expert acts while PPO updates the learner on those rollouts."""
+
+    name = "il-ppo"
+    label = "IL PPO"
+    colour = "tab:purple"
+    hatch = "x"
+    summary = "PPO warm-started by imitating the problem's expert"
+
+    imitation: Literal["clone", "expert-rollouts"] = "clone"
+
+    def __post_init__(self) -> None:
+        if self.imitation not in ("clone", "expert-rollouts"):
+            raise ValueError(
+                f"unknown imitation {self.imitation!r}; expected clone or expert-rollouts"
+            )
+
+    @classmethod
+    def check(cls, problem: Source, variant: int | None) -> None:
+        del variant
+        if not problem.has_expert:
+            raise ValueError(f"il-ppo needs an expert; problem {problem.name!r} has none")
+
+    def warm_start(self, runs: Runs) -> WarmStart:
+        if runs.problem is None:
+            raise ValueError("il-ppo needs runs of a registered problem (Runs.problem)")
+        self.check(runs.problem, None)
+        start = time.perf_counter()
+        expert = runs.problem.expert(runs.env, self.ppo)
+        if self.imitation == "expert-rollouts":
+            acting = ExpertActs(self.ppo, utility=expert.utility)
+            warm = train_from(
+                Runs(runs.env, acting, runs.seeds, runs.env_params, DEMO_EPISODES)
+            )
+            return WarmStart(warm.learners, warm.env_steps, time.perf_counter() - start)
+        learners, agree, demo_steps = clone(runs, expert, self.ppo)
+        notes = {"agreement": agree}
+        return WarmStart(learners, demo_steps, time.perf_counter() - start, notes)
+
+    @classmethod
+    def configure(cls, problem: Source, preset: str) -> ILPPO:
+        del problem
+        original = check_preset(preset) == "original-code"
+        return cls(learner_ppo(preset), "expert-rollouts" if original else "clone")

@@ -1,0 +1,113 @@
+"""Jobs, the grid's unit of work: the cells of one method on one problem under one preset.
+
+A *cell* is one method on one problem variant under one preset, over all seeds (the unit the
+store keeps); a *run* is one seed of a cell. A *job* trains the pending cells of a method on a
+problem together, all variants in one compiled program, so compile time is paid once. This is
+the worker side of the grid: :func:`execute` is pure and runs in any process.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from dtguided.algos.method import Method, Runs, configure
+from dtguided.algos.train import train
+from dtguided.envs.base import Env
+from dtguided.experiments.output import versions
+from dtguided.experiments.store import CellData, CellKey
+from dtguided.plugins import load_plugins
+from dtguided.problems.problem import Problem, get_problem
+
+#: Update epochs that an env step of a method that does not learn (the DT agent) is worth: its
+#: rollout alone (measured: benchmarks/RESULTS.md).
+ROLLOUT_EPOCHS = 0.4
+
+
+@dataclass(frozen=True)
+class Job:
+    """What an executor ships to a worker (picklable). ``variants`` are all the grid's
+    variants of the problem (they shape the shared env); ``pending`` the ones to train."""
+
+    problem: str
+    method: str
+    preset: str
+    variants: tuple[int | None, ...]
+    pending: tuple[int | None, ...]
+    seeds: tuple[int, ...]
+    episodes: int
+    plugins: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return f"{self.method} on {self.problem} ({self.preset})"
+
+
+def setting(job: Job) -> tuple[Problem, Env, Method]:
+    """The job's problem, its shared env and its method as the preset configures it."""
+    load_plugins(job.plugins)
+    problem = get_problem(job.problem)
+    return problem, problem.env(job.variants), configure(job.method, problem, job.preset)
+
+
+def cell_key(job: Job, variant: int | None, method: Method | None = None) -> CellKey:
+    method = method or setting(job)[2]
+    config = json.dumps(method.describe(), sort_keys=True)
+    return CellKey(
+        job.problem, variant, job.method, job.preset, job.seeds, job.episodes, config
+    )
+
+
+def expected_cost(job: Job) -> float:
+    """A job's compute in relative units: its cells' episode step caps, times the update
+    epochs of its method, times seeds x episodes. Only the order matters: the grid starts the
+    largest jobs first, so that the longest does not start late and run alone at the end."""
+    problem, env, method = setting(job)
+    epochs = method.ppo.n_epochs if method.learns else ROLLOUT_EPOCHS
+    caps = sum(env.episode_cap(problem.params(env, variant, 0)) for variant in job.pending)
+    return caps * epochs * len(job.seeds) * job.episodes
+
+
+def job_runs(job: Job) -> Runs:
+    """One run per (pending variant, seed), variant-major."""
+    problem, env, method = setting(job)
+    variants = tuple(v for v in job.pending for _ in job.seeds)
+    seeds = tuple(s for _ in job.pending for s in job.seeds)
+    params = tuple(problem.params(env, v, s) for v, s in zip(variants, seeds, strict=True))
+    return Runs(env, method, seeds, params, job.episodes, problem, variants)
+
+
+def execute(job: Job, progress: Callable[[str, int, int], None] | None = None) -> list[CellData]:
+    """Train the job's pending cells in one program; each cell's share of the wall time is in
+    proportion to its env steps."""
+    runs = job_runs(job)
+    report = None if progress is None else (lambda d, t: progress(job.name, d, t))
+    start = time.perf_counter()
+    result = train(runs, report)
+    wall = time.perf_counter() - start
+    total_steps = max(int(result.env_steps.sum()), 1)
+    n = len(job.seeds)
+    cells = []
+    for i, variant in enumerate(job.pending):
+        part = result.take(range(i * n, (i + 1) * n))
+        share = int(part.env_steps.sum()) / total_steps
+        cells.append(
+            CellData(
+                cell_key(job, variant, runs.method),
+                part.returns,
+                part.lengths,
+                part.guidance_weights,
+                part.end_steps,
+                part.wall_times,
+                part.env_steps,
+                part.pretrain_steps,
+                wall * share,
+                result.compile_seconds,
+                result.pretrain_seconds * share,
+                versions(),
+                part.notes,
+            )
+        )
+    return cells

@@ -1,0 +1,25 @@
+"""What a problem's designer knows, as a preset hands it to the methods that use it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from dtguided.guidance.priors import Prior
+from dtguided.guidance.utilities import Utility
+
+#: How the DT agent alone picks an action: sample from p_DT, or a utility-maximising action.
+DTAction = Literal["sample", "argmax"]
+
+
+@dataclass(frozen=True)
+class Knowledge:
+    """A problem's utility, the prior that DT-guided PPO fuses, and the DT agent's action rule.
+
+    The two presets differ here on some problems (the authors' code used another utility and
+    prior on the maze, and an argmax DT agent on cart pole): ``docs/presets.md``.
+    """
+
+    utility: Utility
+    fusion_prior: Prior = field(default_factory=Prior)
+    dt_action: DTAction = "sample"

@@ -1,0 +1,28 @@
+"""The registered problems, one module each; importing this package registers the paper's two.
+A new problem is one more module here and one more import below (or a ``register_problem``
+call from the user's own code)."""
+
+from dtguided.problems import cartpole, maze  # noqa: F401 (registers them)
+from dtguided.problems.cartpole import cartpole_utility
+from dtguided.problems.maze import EXIT_UTILITY, maze_utility, shortest_path_utility
+from dtguided.problems.problem import (
+    Problem,
+    Variants,
+    find_problem,
+    get_problem,
+    problem_names,
+    register_problem,
+)
+
+__all__ = [
+    "EXIT_UTILITY",
+    "Problem",
+    "Variants",
+    "cartpole_utility",
+    "find_problem",
+    "get_problem",
+    "maze_utility",
+    "problem_names",
+    "register_problem",
+    "shortest_path_utility",
+]

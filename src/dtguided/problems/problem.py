@@ -1,0 +1,116 @@
+"""The problem seam: an environment with the designer's knowledge of it, and the registry.
+
+A *problem* names its environment (and its variants, such as the maze's size), its utility
+under each preset, its return range (for normalised scores), an expert for IL PPO and a
+pretraining variant for TL PPO where it has them, and its label. Registered once
+(:func:`register_problem`), it is in ``dtguided train --env NAME``, the grid and the report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from dtguided.envs.base import Env
+from dtguided.guidance.knowledge import Knowledge
+
+if TYPE_CHECKING:
+    from dtguided.algos.imitation import Expert
+    from dtguided.algos.ppo import PPOConfig
+
+
+@dataclass(frozen=True)
+class Variants:
+    """A problem's variant axis: integers ``low..high``, such as the maze's size ``m``."""
+
+    name: str  # what a variant is, e.g. "size"
+    flag: str  # the command line's option for it, e.g. "--maze-size"
+    low: int
+    high: int
+    default: int  # what ``dtguided train`` uses
+    grid: tuple[int, ...]  # the full grid's variants
+    quick: tuple[int, ...]  # the quick grid's variants
+
+    def check(self, variant: int) -> int:
+        if not self.low <= variant <= self.high:
+            raise ValueError(f"{self.name} must be in {self.low}..{self.high}, got {variant}")
+        return variant
+
+
+class Problem:
+    """Base class of a problem; a subclass sets the class attributes and the three
+    abstract roles (``env``, ``params``, ``knowledge``), and the optional ones it supports."""
+
+    name: ClassVar[str]
+    label: ClassVar[str]
+    #: The worst and best possible returns of an episode (for normalised scores and gains).
+    return_range: ClassVar[tuple[float, float]]
+    variants: ClassVar[Variants | None] = None
+    #: The methods the grid runs on it by default (None: every registered method it supports).
+    grid_methods: ClassVar[tuple[str, ...] | None] = None
+    has_expert: ClassVar[bool] = False
+
+    def env(self, variants: Sequence[int | None]) -> Env:
+        """One environment for runs on these variants (they share one compiled program)."""
+        raise NotImplementedError
+
+    def params(self, env: Env, variant: int | None, seed: int) -> Any:
+        """The env params of seed ``seed``'s run on ``variant`` (its maze, say)."""
+        raise NotImplementedError
+
+    def knowledge(self, preset: str) -> Knowledge:
+        """The utility (and fusion prior, DT action rule) that ``preset`` uses here."""
+        raise NotImplementedError
+
+    def expert(self, env: Env, ppo: PPOConfig) -> Expert | None:
+        """IL PPO's expert; only where ``has_expert``."""
+        del env, ppo
+        return None
+
+    def pretrain_variant(self, variant: int | None) -> int | None:
+        """TL PPO's source task for ``variant`` (None: nothing to transfer from)."""
+        del variant
+        return None
+
+    def check_variant(self, variant: int | None) -> int | None:
+        """The variant to use: ``variant`` checked, or None for a problem without variants."""
+        if self.variants is None:
+            if variant is not None:
+                raise ValueError(f"problem {self.name!r} has no variants, got {variant}")
+            return None
+        return self.variants.check(self.variants.default if variant is None else variant)
+
+    def cell_name(self, variant: int | None) -> str:
+        """A cell's short name: ``cartpole``, ``maze5``."""
+        return self.name if variant is None else f"{self.name}{variant}"
+
+
+_PROBLEMS: dict[str, Problem] = {}
+
+
+def register_problem(problem: Problem) -> Problem:
+    """Register a problem instance under its ``name``."""
+    for attribute in ("name", "label", "return_range"):
+        if getattr(problem, attribute, None) is None:
+            raise ValueError(f"a problem needs the attribute {attribute!r}")
+    if problem.name in _PROBLEMS and type(_PROBLEMS[problem.name]) is not type(problem):
+        raise ValueError(f"a problem named {problem.name!r} is already registered")
+    _PROBLEMS[problem.name] = problem
+    return problem
+
+
+def problem_names() -> tuple[str, ...]:
+    return tuple(_PROBLEMS)
+
+
+def get_problem(name: str) -> Problem:
+    if name not in _PROBLEMS:
+        raise ValueError(f"unknown problem {name!r}; expected one of {', '.join(_PROBLEMS)}")
+    return _PROBLEMS[name]
+
+
+def find_problem(name: str) -> Problem | None:
+    """The registered problem ``name``, or None (a store may hold problems of a plugin that
+    is not loaded)."""
+    return _PROBLEMS.get(name)
