@@ -15,36 +15,49 @@ from pathlib import Path
 
 import jax
 
+from dtguided.algos.method import Runs, configure
 from dtguided.algos.train import compile_iteration, init_runs, stack_runs
-from dtguided.experiments.grid import CARTPOLE_AGENTS, PAPER_SIZES, GridSpec, run_grid
+from dtguided.experiments.grid import GridSpec, default_problems, run_grid
 from dtguided.experiments.output import versions
-from dtguided.experiments.presets import make_agent
-from dtguided.experiments.problems import make_problem
 from dtguided.experiments.store import Store
+from dtguided.problems import get_problem
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
 
-def compiled_iteration(problem, kind: str, params: list) -> tuple:
+class Setting:
+    """A registered problem at some variants, with the one env they share."""
+
+    def __init__(self, name: str, *variants: int) -> None:
+        self.problem = get_problem(name)
+        self.variants = variants or (None,)
+        self.env = self.problem.env(self.variants)
+
+    def params(self, seeds: int) -> list:
+        return [self.problem.params(self.env, v, s) for v in self.variants for s in range(seeds)]
+
+
+def compiled_iteration(setting: Setting, kind: str, params: list) -> tuple:
     """(compiled iteration, compile seconds, start state, stacked params) for one run per
     element of ``params``."""
-    agent = make_agent(kind, problem)
+    method = configure(kind, setting.problem)
     stacked = stack_runs(params)
     # Room for 10,000 episodes per run: a finished run is frozen, and should not be here.
-    state = init_runs(range(len(params)), problem.env, stacked, agent, 10_000)
-    compiled, seconds = compile_iteration(problem.env, agent, state, stacked)
+    runs = Runs(setting.env, method, range(len(params)), params, 10_000)
+    state = init_runs(runs, stacked)
+    compiled, seconds = compile_iteration(setting.env, method, state, stacked)
     return compiled, seconds, state, stacked
 
 
 class Program:
-    """Compiled iterations of one agent over ``seeds`` runs, ready to be timed."""
+    """Compiled iterations of one method over ``seeds`` runs, ready to be timed."""
 
-    def __init__(self, problem, kind: str, seeds: int) -> None:
+    def __init__(self, setting: Setting, kind: str, seeds: int) -> None:
         self.compiled, self.compile_s, state, self.params = compiled_iteration(
-            problem, kind, problem.params_for(range(seeds))
+            setting, kind, setting.params(seeds)
         )
         self.state = jax.block_until_ready(self.compiled(state, self.params))
-        self.steps_per_iteration = make_agent(kind, problem).ppo.n_steps * seeds
+        self.steps_per_iteration = configure(kind, setting.problem).ppo.n_steps * seeds
 
     def rates(self, seconds: float, iterations: int) -> tuple[float, float]:
         """Env steps/s of ``iterations`` that took ``seconds``: compile excluded, included."""
@@ -87,19 +100,18 @@ def engine_rate(problem, kind: str, seeds: int, iterations: int, repeats: int) -
 def maze_compiles(kind: str, seeds: int, sizes: tuple[int, ...]) -> tuple[float, float]:
     """Compile seconds of one program for every maze size (padded to the largest, as a grid
     job runs them) and of one program per size (each its own shape)."""
-    padded = make_problem("maze", max(sizes))
-    params = [padded.env.params(size, seed) for size in sizes for seed in range(seeds)]
-    together = compiled_iteration(padded, kind, params)[1]
+    padded = Setting("maze", *sizes)
+    together = compiled_iteration(padded, kind, padded.params(seeds))[1]
     apart = 0.0
     for size in sizes:
-        problem = make_problem("maze", size)
-        apart += compiled_iteration(problem, kind, problem.params_for(range(seeds)))[1]
+        alone = Setting("maze", size)
+        apart += compiled_iteration(alone, kind, alone.params(seeds))[1]
     return together, apart
 
 
 def _worker_rate(args: tuple[str, int, int, int]) -> dict:
     kind, seeds, iterations, repeats = args
-    return engine_rate(make_problem("cartpole"), kind, seeds, iterations, repeats)
+    return engine_rate(Setting("cartpole"), kind, seeds, iterations, repeats)
 
 
 def process_rate(kind: str, seeds: int, iterations: int, repeats: int) -> dict:
@@ -192,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     tiny = args.tiny
     repeats, iterations = (1, 1) if tiny else (3, 3)
-    cart, maze = make_problem("cartpole"), make_problem("maze", 8)
+    cart, maze = Setting("cartpole"), Setting("maze", 8)
     rows: list[tuple[str, str]] = []
 
     def note(name: str, value: str) -> None:
@@ -252,11 +264,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{rate['steps_per_s']:,.0f} steps/s, {rate['seconds'] / seeds * 1e3:.1f} ms per "
             f"seed-iteration, compile {rate['compile_s']:.1f} s",
         )
-    families = ("dt", "ppo") if tiny else CARTPOLE_AGENTS
+    families = ("dt", "ppo") if tiny else cart.problem.grid_methods
     for kind in families:
-        seconds = compiled_iteration(cart, kind, cart.params_for(range(seeds_main)))[1]
+        seconds = compiled_iteration(cart, kind, cart.params(seeds_main))[1]
         note(f"compile, {kind} iteration, cart pole, {seeds_main} seeds", f"{seconds:.1f} s")
-    sizes = (3, 4) if tiny else PAPER_SIZES
+    sizes = (3, 4) if tiny else maze.problem.variants.grid
     together, apart = maze_compiles("ppo", seeds_main, sizes)
     note(
         f"compile, PPO, mazes m = {min(sizes)}..{max(sizes)} x {seeds_main} seeds",
@@ -264,13 +276,16 @@ def main(argv: list[str] | None = None) -> int:
         f"{apart:.1f} s for one program per size",
     )
     if tiny:
-        spec = GridSpec(seeds=(0,), episodes=3, sizes=(3,), agents=("dt",))
+        spec = GridSpec(seeds=(0,), episodes=3, problems={"maze": (3,)}, methods=("dt",))
     else:
-        spec = GridSpec(seeds=tuple(range(10)), episodes=100)
+        spec = GridSpec(
+            seeds=tuple(range(10)), episodes=100, problems=default_problems(("cartpole", "maze"))
+        )
     cost = grid_cost(spec)
+    sizes = spec.problems.get("maze", ())
     note(
         f"reduced paper grid ({len(spec.seeds)} seeds x {spec.episodes} episodes, "
-        f"m = {min(spec.sizes)}..{max(spec.sizes)}, {len(spec.agents)} agents)",
+        f"m = {min(sizes)}..{max(sizes)}, the paper's methods)",
         f"{cost['seconds']:.0f} s for {cost['env_steps']:,} env steps",
     )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

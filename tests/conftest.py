@@ -26,3 +26,23 @@ def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:
 @pytest.fixture
 def shortest_paths():
     return bfs
+
+
+def paper_runs(
+    problem: str, method: str, seeds, episodes: int, variant=None, preset="paper", **changes
+):
+    """Runs of a registered method on a registered problem, as ``preset`` configures it, with
+    ``changes`` to the method's fields."""
+    from dataclasses import replace
+
+    from dtguided.algos import configure
+    from dtguided.problems import get_problem
+
+    registered = get_problem(problem)
+    method = replace(configure(method, registered, preset), **changes)
+    return registered.runs(method, tuple(seeds), episodes, (variant,))
+
+
+@pytest.fixture
+def make_runs():
+    return paper_runs

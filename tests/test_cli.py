@@ -23,6 +23,12 @@ from dtguided.cli import main
         (["--episodes", "0"], "must be >= 1, got 0"),
         (["--seeds", "0"], "must be >= 1, got 0"),
         (["--decay-steps", "-5"], "must be >= 1, got -5"),
+        (["--constant-weight", "1.5"], "must be in [0, 1], got 1.5"),
+        (["--agent", "ppo", "--temperature", "2"], "--temperature does not apply to ppo"),
+        (["--agent", "dt", "--schedule", "constant"], "--schedule does not apply to dt"),
+        (["--env", "cartpole", "--maze-size", "4"], "--maze-size is for --env maze"),
+        (["--env", "cartpole", "--agent", "tl-ppo"], "tl-ppo has no smaller variant"),
+        (["--env", "maze", "--maze-size", "2", "--agent", "tl-ppo"], "for maze 2"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args, message, capsys, tmp_path):
@@ -45,27 +51,18 @@ def test_output_folder_that_is_a_file(capsys, tmp_path):
     assert target.read_text() == "x"
 
 
-def test_help_explains_every_option():
-    result = subprocess.run(
-        [sys.executable, "-m", "dtguided.cli", "train", "--help"],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    for option in (
-        "--env",
-        "--maze-size",
-        "--agent",
-        "--seeds",
-        "--episodes",
-        "--out",
-        "--temperature",
-        "--prior",
-        "--schedule",
-        "--decay-steps",
-        "--dt-action",
-    ):
-        assert option in result.stdout
+def test_help_texts_are_formatted():
+    """argparse %-formats help strings but not descriptions: a literal '%%' shows as typed."""
+    for command in ("train", "reproduce", "report", "export", "migrate", "list"):
+        result = subprocess.run(
+            [sys.executable, "-m", "dtguided.cli", command, "--help"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        assert "%%" not in result.stdout and "%(" not in result.stdout, command
+        if command == "train":
+            assert "95% bootstrap" in " ".join(result.stdout.split())
 
 
 def test_train_writes_episodes_and_run(tmp_path):
@@ -96,9 +93,41 @@ def test_train_writes_episodes_and_run(tmp_path):
     assert "first 5 episodes" in result.stdout
     rows = list(csv.DictReader((out / "episodes.csv").open()))
     assert len(rows) == 10 and {r["seed"] for r in rows} == {"0", "1"}
-    assert all(-1.0 <= float(r["return"]) <= 1.0 for r in rows)
     info = json.loads((out / "run.json").read_text())
-    assert info["agent"] == "dt-ppo" and info["maze_size"] == 3 and info["seeds"] == [0, 1]
+    assert info["method"] == "dt-ppo" and info["variant"] == 3 and info["seeds"] == [0, 1]
+    assert info["problem"] == "maze" and info["config"]["utility"] == "maze-euclidean"
+    for seed, steps in zip((0, 1), info["env_steps"], strict=True):
+        lengths = [int(r["length"]) for r in rows if r["seed"] == str(seed)]
+        ends = [int(r["end_step"]) for r in rows if r["seed"] == str(seed)]
+        assert ends == [sum(lengths[: i + 1]) for i in range(5)] and ends[-1] == steps
+        returns = [float(r["return"]) for r in rows if r["seed"] == str(seed)]
+        for length, ret in zip(lengths, returns, strict=True):  # the maze's reward, by hand
+            reached = length < 90
+            expected = (1.0 if reached else -0.1 / 9) - 0.1 / 9 * (length - 1)
+            assert ret == pytest.approx(expected, abs=1e-5)
+
+
+@pytest.mark.slow
+def test_constant_schedule_takes_its_weight(tmp_path):
+    main(
+        [
+            "train",
+            "--agent",
+            "dt-ppo",
+            "--schedule",
+            "constant",
+            "--constant-weight",
+            "0.25",
+            "--seeds",
+            "1",
+            "--episodes",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    rows = list(csv.DictReader((tmp_path / "episodes.csv").open()))
+    assert [float(r["guidance_weight"]) for r in rows] == [0.25] * 3
 
 
 @pytest.mark.parametrize(
@@ -106,8 +135,11 @@ def test_train_writes_episodes_and_run(tmp_path):
     [
         (["--scale", "huge"], "invalid choice: 'huge'"),
         (["--preset", "sb3"], "invalid choice: 'sb3'"),
-        (["--sizes", "2,3"], "maze sizes must be in 3..16, got 2"),
-        (["--agents", "ppo,a2c"], "unknown agent 'a2c'"),
+        (["--sizes", "1,3"], "size must be in 2..64, got 1"),
+        (["--agents", "ppo,a2c"], "unknown method 'a2c'"),
+        (["--problems", "cartpole,nope"], "unknown problem 'nope'"),
+        (["--variants", "maze=3-x"], "expected NAME=VARIANTS like maze=3-8"),
+        (["--variants", "corridor=3"], "unknown problem 'corridor'"),
         (["--seeds", "0"], "must be >= 1, got 0"),
     ],
 )
@@ -118,10 +150,3 @@ def test_reproduce_bad_input_exits_2(args, message, capsys, tmp_path):
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
-
-
-def test_tl_ppo_needs_a_maze(capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["train", "--env", "cartpole", "--agent", "tl-ppo"])
-    assert exit_info.value.code == 2
-    assert "tl-ppo transfers from a 3x3 maze" in capsys.readouterr().err

@@ -8,22 +8,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dtguided.algos.methods.dt import dt_logits
+from dtguided.envs import Maze
 from dtguided.envs.maze import MazeParams
 from dtguided.guidance import (
-    EXIT_UTILITY,
     LOG_FLOOR,
     GuidanceSchedule,
     Prior,
-    cartpole_utility,
     check_utility,
     constant,
     exponential,
     linear,
-    maze_utility,
     per_call,
     stateless,
 )
-from dtguided.guidance.dt_agent import dt_logits
+from dtguided.problems import (
+    EXIT_UTILITY,
+    cartpole_utility,
+    maze_utility,
+    shortest_path_utility,
+)
 
 N, S, E, W = 0, 1, 2, 3
 
@@ -82,6 +86,23 @@ def test_learned_walls_start_unknown_and_are_learned_by_bumping():
     u = utility(belief, at, params)
     assert float(u[S]) == 0.0 and float(u[E]) > 0.0
     assert int(belief.sum()) == 1
+
+
+@pytest.mark.parametrize("padded_to", [None, 12])
+@pytest.mark.parametrize("size", range(3, 9))
+def test_shortest_path_utility_argmax_is_the_bfs_first_move(size, padded_to, shortest_paths):
+    exit_cell = (size - 1, size - 1)
+    for seed in range(3):
+        params = Maze(padded_to or size).params(size, seed)
+        openings = np.asarray(params.openings)
+        utility = shortest_path_utility()
+        table = utility.init(params)
+        cells = [cell for cell in shortest_paths(openings) if cell != exit_cell]
+        assert len(cells) == size * size - 1  # a perfect maze: every cell is reachable
+        for x, y in cells:
+            u = np.asarray(utility(table, jnp.array([x, y]), params))
+            first_move = shortest_paths(openings, start=(x, y))[exit_cell][0]
+            assert np.flatnonzero(u == u.max()).tolist() == [first_move], ((x, y), u)
 
 
 def test_softmax_prior_is_closed_form():

@@ -1,66 +1,113 @@
-"""The ``dtguided`` command line."""
+"""The ``dtguided`` command line: choices come from the problem and method registries.
+
+``--plugin MODULE`` (before the command, repeatable) imports the user's own module first, so
+the problems and methods it registers are choices like the built-in ones.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
-from dataclasses import replace
+from collections.abc import Callable, Sequence
+from dataclasses import fields, replace
 from pathlib import Path
 
-from dtguided.algos.agents import AGENTS
+from dtguided.algos.method import Method, configure, get_method, method_names
+from dtguided.algos.presets import PRESETS
 from dtguided.algos.train import TrainingError
-from dtguided.experiments.presets import PRESETS
-from dtguided.experiments.problems import ENVS
+from dtguided.plugins import load_plugins
+from dtguided.problems.problem import Problem, get_problem, problem_names
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _bounded(kind: Callable, check: Callable, rule: str) -> Callable:
+    def parse(text: str):
+        value = kind(text)
+        if not check(value):
+            raise argparse.ArgumentTypeError(f"must be {rule}, got {value}")
+        return value
+
+    return parse
 
 
-def _nonnegative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+_positive_int = _bounded(int, lambda v: v >= 1, ">= 1")
+_nonnegative_int = _bounded(int, lambda v: v >= 0, ">= 0")
+_temperature = _bounded(float, lambda v: v > 0, "> 0")
+_unit_weight = _bounded(float, lambda v: 0 <= v <= 1, "in [0, 1]")
 
 
-def _maze_size(text: str) -> int:
-    from dtguided.envs.maze import MAX_MAZE_SIZE
+def _variant_of(problem: Problem) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            return problem.variants.check(int(text))
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
 
-    value = int(text)
-    if not 2 <= value <= MAX_MAZE_SIZE:
-        raise argparse.ArgumentTypeError(f"must be in 2..{MAX_MAZE_SIZE}, got {value}")
-    return value
-
-
-def _temperature(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
+    return parse
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="dtguided",
-        description="Decision-Theory-guided deep RL: PPO whose logits add w * log p_DT(a|s).",
-    )
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def _names(known: Callable[[], tuple[str, ...]], what: str) -> Callable[[str], tuple[str, ...]]:
+    def parse(text: str) -> tuple[str, ...]:
+        names = tuple(n for n in text.split(",") if n)
+        for name in names:
+            if name not in known():
+                raise argparse.ArgumentTypeError(
+                    f"unknown {what} {name!r}; expected some of {','.join(known())}"
+                )
+        return names
+
+    return parse
+
+
+def _variant_spec(text: str) -> tuple[str, tuple[int, ...]]:
+    from dtguided.experiments.grid import parse_variants
+
+    name, _, spec = text.partition("=")
+    try:
+        return name, parse_variants(spec)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected NAME=VARIANTS like maze=3-8 or maze=3,5; got {text!r}"
+        ) from None
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    from dtguided.experiments.grid import parse_variants
+
+    try:
+        return parse_variants(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sizes like 3-8 or 3,5; got {text!r}") from None
+
+
+def _add_train(commands) -> None:
     train = commands.add_parser(
         "train",
-        help="train one agent on one problem over many seeds",
-        description="Train one agent over N seeds (vmapped into one program) for E episodes each, "
-        "then print the mean return over the first and last 50 episodes with 95%% bootstrap CIs.",
+        help="train one method on one problem over many seeds",
+        description="Train one method over N seeds (vmapped into one program) for E episodes "
+        "each, then print the mean return over the first and last 50 episodes with 95% "
+        "bootstrap CIs.",
     )
-    train.add_argument("--env", choices=ENVS, default="cartpole", help="problem (default cartpole)")
     train.add_argument(
-        "--maze-size", type=_maze_size, default=5, metavar="M", help="maze is M x M (default 5)"
+        "--env", choices=problem_names(), default="cartpole", help="problem (default cartpole)"
     )
-    train.add_argument("--agent", choices=AGENTS, default="dt-ppo", help="agent (default dt-ppo)")
+    train.add_argument(
+        "--variant", type=int, metavar="V", help="the problem's variant (its default if omitted)"
+    )
+    for name in problem_names():
+        problem = get_problem(name)
+        if problem.variants is not None:
+            train.add_argument(
+                problem.variants.flag,
+                dest=f"variant_{name}",
+                type=_variant_of(problem),
+                metavar="V",
+                help=f"{problem.label}: its {problem.variants.name}, "
+                f"{problem.variants.low}..{problem.variants.high} "
+                f"(default {problem.variants.default})",
+            )
+    train.add_argument(
+        "--agent", choices=method_names(), default="dt-ppo", help="method (default dt-ppo)"
+    )
     train.add_argument(
         "--seeds",
         type=_positive_int,
@@ -69,11 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="number of independent runs, seeds FIRST..FIRST+N-1 (default 8)",
     )
     train.add_argument(
-        "--first-seed",
-        type=_nonnegative_int,
-        default=0,
-        metavar="FIRST",
-        help="first seed (default 0)",
+        "--first-seed", type=_nonnegative_int, default=0, metavar="FIRST", help="(default 0)"
     )
     train.add_argument(
         "--episodes",
@@ -89,6 +132,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="paper (default): the paper's text; original-code: what the authors' code did "
         "(docs/presets.md)",
     )
+    _add_guidance_options(train)
+    train.add_argument(
+        "--out", type=Path, metavar="DIR", help="write episodes.csv and run.json here"
+    )
+    train.set_defaults(handler=_train, parser=train)
+
+
+def _add_guidance_options(train) -> None:
     train.add_argument(
         "--temperature", type=_temperature, metavar="T", help="p_DT = softmax(U/T) (preset: 0.5)"
     )
@@ -109,32 +160,33 @@ def build_parser() -> argparse.ArgumentParser:
         help="linear: steps to reach w=0; exponential: half-life (default 10000)",
     )
     train.add_argument(
+        "--constant-weight",
+        type=_unit_weight,
+        metavar="W",
+        help="the guidance weight of --schedule constant, in [0, 1] (default 1)",
+    )
+    train.add_argument(
         "--dt-action",
         choices=("sample", "argmax"),
         help="how the DT agent alone picks actions (preset: sample; original-code cart pole: "
         "argmax)",
     )
-    train.add_argument(
-        "--out",
-        type=Path,
-        metavar="DIR",
-        help="write episodes.csv and run.json here (default: write nothing)",
-    )
-    train.set_defaults(handler=_train, parser=train)
 
+
+def _add_reproduce(commands) -> None:
     reproduce = commands.add_parser(
         "reproduce",
-        help="run the paper's experiment grid into a results store, then write figures and report",
-        description="Run the paper's grid (cart pole and mazes, every agent) into a DuckDB store "
-        "in --out, resuming where a previous run of the same command stopped, then draw the "
-        "figures and write report.md / report.html.",
+        help="run the experiment grid into a results store, then write figures and report",
+        description="Run the grid (by default the paper's: cart pole and mazes, every method) "
+        "into a DuckDB store in --out, resuming where a previous run of the same command "
+        "stopped, then draw the figures and write report.md / report.html.",
     )
     reproduce.add_argument(
         "--scale",
         choices=("quick", "full"),
         default="quick",
-        help="quick (default): 4 seeds, 100 episodes, m = 3 and 5, about 2 "
-        "minutes; full: the paper's 100 seeds, 500 episodes, m = 3..8",
+        help="quick (default): 4 seeds, 100 episodes, m = 3 and 5, about 2 minutes; full: the "
+        "paper's 100 seeds, 500 episodes, m = 3..8",
     )
     reproduce.add_argument(
         "--preset",
@@ -142,24 +194,44 @@ def build_parser() -> argparse.ArgumentParser:
         default="paper",
         help="paper (default), original-code, or both",
     )
-    reproduce.add_argument(
-        "--seeds", type=_positive_int, metavar="N", help="override the scale's number of seeds"
-    )
+    reproduce.add_argument("--seeds", type=_positive_int, metavar="N", help="override the scale's")
     reproduce.add_argument(
         "--episodes", type=_positive_int, metavar="E", help="override the scale's episodes per run"
+    )
+    reproduce.add_argument(
+        "--problems",
+        type=_names(problem_names, "problem"),
+        metavar="NAMES",
+        help=f"comma-separated problems (default cartpole,maze; registered: "
+        f"{','.join(problem_names())})",
+    )
+    reproduce.add_argument(
+        "--variants",
+        type=_variant_spec,
+        action="append",
+        metavar="NAME=VARIANTS",
+        help="a problem's variants, e.g. maze=3-8 (repeatable; default: the scale's)",
     )
     reproduce.add_argument(
         "--sizes",
         type=_sizes,
         metavar="SIZES",
-        help="maze sizes, e.g. 3-8 or 3,5 (override the scale's)",
+        help="maze sizes: the same as --variants maze=SIZES",
     )
     reproduce.add_argument(
         "--agents",
-        type=_agents,
-        metavar="AGENTS",
-        help=f"comma-separated subset of {','.join(AGENTS)}",
+        type=_names(method_names, "method"),
+        metavar="METHODS",
+        help=f"comma-separated subset of {','.join(method_names())}",
     )
+    _add_executor_options(reproduce)
+    reproduce.add_argument(
+        "--out", type=Path, default=Path("results"), metavar="DIR", help="(default ./results)"
+    )
+    reproduce.set_defaults(handler=_reproduce, parser=reproduce)
+
+
+def _add_executor_options(reproduce) -> None:
     reproduce.add_argument(
         "--executor",
         choices=("local", "process", "ray"),
@@ -178,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_nonnegative_int,
         default=2,
         metavar="N",
-        help="Ray: times a failed or lost task is run again before it is reported (default 2)",
+        help="Ray: times a failed or lost job is run again before it is reported (default 2)",
     )
     reproduce.add_argument(
         "--workers",
@@ -186,15 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="worker processes for --executor process (default: one per core)",
     )
-    reproduce.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results"),
-        metavar="DIR",
-        help="results folder (default ./results)",
-    )
-    reproduce.set_defaults(handler=_reproduce, parser=reproduce)
 
+
+def _add_store_commands(commands) -> None:
     report = commands.add_parser(
         "report",
         help="redraw the figures and rewrite the report from a results store",
@@ -203,12 +269,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     report.add_argument("dir", type=Path, metavar="DIR", help="a folder written by reproduce")
     report.set_defaults(handler=_report, parser=report)
-
     export = commands.add_parser(
         "export",
         help="write every stored episode with its run's settings as CSV or Parquet",
         description="Write DIR/episodes.csv or DIR/episodes.parquet: every episode joined with "
-        "its run's env, maze size, agent, preset and seed.",
+        "its run's problem, variant, method, preset and seed.",
     )
     export.add_argument("dir", type=Path, metavar="DIR", help="destination folder")
     export.add_argument(
@@ -222,93 +287,281 @@ def build_parser() -> argparse.ArgumentParser:
         "--format", choices=("csv", "parquet"), default="csv", help="file format (default csv)"
     )
     export.set_defaults(handler=_export, parser=export)
+    migrate = commands.add_parser(
+        "migrate",
+        help="upgrade a results store written by an older dtguided, in place",
+        description="Upgrade DIR/results.duckdb to this dtguided's schema (one transaction).",
+    )
+    migrate.add_argument("dir", type=Path, metavar="DIR", help="a folder holding results.duckdb")
+    migrate.set_defaults(handler=_migrate, parser=migrate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dtguided",
+        description="Decision-Theory-guided deep RL: PPO whose logits add w * log p_DT(a|s).",
+    )
+    parser.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import a module (or a .py file) that registers problems or methods (repeatable)",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_train(commands)
+    _add_reproduce(commands)
+    _add_store_commands(commands)
+    listing = commands.add_parser(
+        "list", help="print the registered problems (with their variants) and methods"
+    )
+    listing.set_defaults(handler=_list, parser=listing)
     return parser
 
 
-def _sizes(text: str) -> tuple[int, ...]:
-    from dtguided.experiments.grid import parse_sizes
+def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    print("problems:")
+    for name in problem_names():
+        problem = get_problem(name)
+        variants = problem.variants
+        shown = (
+            ""
+            if variants is None
+            else f"  {variants.name} {variants.low}..{variants.high} ({variants.flag}, "
+            f"default {variants.default}, grid {','.join(map(str, variants.grid))})"
+        )
+        print(f"  {name:<12} {problem.label}{shown}")
+    print("methods:")
+    for name in method_names():
+        method = get_method(name)
+        print(f"  {name:<12} {method.label}: {method.summary}")
+    return 0
+
+
+#: ``dtguided train`` options that set a field of the method, and the field they set.
+_OVERRIDES = {
+    "temperature": "prior",
+    "prior": "prior",
+    "schedule": "schedule",
+    "decay_steps": "schedule",
+    "constant_weight": "schedule",
+    "dt_action": "dt_action",
+}
+
+
+def _with_options(method: Method, args: argparse.Namespace) -> Method:
+    """The configured method with the command line's guidance options applied; an option the
+    method has no use for is an error (ValueError), not silently ignored."""
+    from dtguided.guidance.priors import Prior
+    from dtguided.guidance.schedules import GuidanceSchedule
+
+    has = {f.name for f in fields(method)}
+    given = [option for option in _OVERRIDES if getattr(args, option) is not None]
+    for option in given:
+        if _OVERRIDES[option] not in has:
+            flag = "--" + option.replace("_", "-")
+            raise ValueError(
+                f"{flag} does not apply to {method.name} (it has no {_OVERRIDES[option]})"
+            )
+    changes = {}
+    if "prior" in has and (args.prior or args.temperature):
+        prior = method.prior
+        changes["prior"] = Prior(args.prior or prior.kind, args.temperature or prior.temperature)
+    if "schedule" in has and any(
+        getattr(args, o) is not None for o in ("schedule", "decay_steps", "constant_weight")
+    ):
+        schedule = method.schedule
+        changes["schedule"] = GuidanceSchedule(
+            args.schedule or schedule.kind,
+            steps=args.decay_steps or schedule.steps,
+            value=schedule.value if args.constant_weight is None else args.constant_weight,
+            decrement=schedule.decrement,
+        )
+    if args.dt_action is not None:
+        changes["dt_action"] = args.dt_action
+    return replace(method, **changes)
+
+
+def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Method]:
+    """The problem, variant and configured method a ``train`` command asks for (ValueError
+    if they do not fit together)."""
+    from dtguided.experiments.output import check_output_dir
+
+    problem = get_problem(args.env)
+    variant = args.variant
+    for name in problem_names():
+        given = getattr(args, f"variant_{name}", None)
+        if given is not None and name != problem.name:
+            raise ValueError(f"{get_problem(name).variants.flag} is for --env {name}")
+        if given is not None:
+            variant = given
+    variant = problem.check_variant(variant)
+    get_method(args.agent).check(problem, variant)
+    method = _with_options(configure(args.agent, problem, args.preset), args)
+    if args.out is not None:
+        check_output_dir(args.out)
+    return problem, variant, method
+
+
+def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.algos.train import train
 
     try:
-        sizes = parse_sizes(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected sizes like 3-8 or 3,5; got {text!r}") from None
-    for size in sizes:
-        if not 3 <= size <= 16:
-            raise argparse.ArgumentTypeError(f"maze sizes must be in 3..16, got {size}")
-    return sizes
+        problem, variant, method = _train_setting(args)
+    except ValueError as error:
+        parser.error(str(error))
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    runs = problem.runs(method, seeds, args.episodes, (variant,))
+    name = f"{method.name} on {problem.cell_name(variant)}"
+    print(
+        f"{name}: {len(runs.seeds)} seeds x {args.episodes} episodes (compiling...)",
+        file=sys.stderr,
+    )
+    try:
+        result = train(runs, _progress_bar(args.episodes))
+    except TrainingError as error:
+        print(f"dtguided train: error: {error}", file=sys.stderr)
+        return 1
+    _print_summary(name, result, args.episodes)
+    if args.out is not None:
+        from dtguided.experiments.output import write_run
+
+        meta = {
+            "problem": problem.name,
+            "variant": variant,
+            "method": method.name,
+            "preset": args.preset,
+            "episodes": args.episodes,
+            "config": method.describe(),
+        }
+        write_run(args.out, runs.seeds, result, meta)
+        print(f"  wrote {args.out / 'episodes.csv'} and {args.out / 'run.json'}")
+    return 0
 
 
-def _agents(text: str) -> tuple[str, ...]:
-    agents = tuple(a for a in text.split(",") if a)
-    for agent in agents:
-        if agent not in AGENTS:
-            raise argparse.ArgumentTypeError(
-                f"unknown agent {agent!r}; expected some of {','.join(AGENTS)}"
+def _progress_bar(episodes: int) -> Callable[[int, int], None]:
+    from tqdm import tqdm
+
+    bar = tqdm(total=episodes, unit="ep", desc="slowest run", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return progress
+
+
+def _print_summary(name: str, result, episodes: int) -> None:
+    from dtguided.analysis.statistics import bootstrap_mean, phase_means
+
+    first, last = phase_means(result.returns)
+    window = min(50, episodes)
+    steps = int(result.env_steps.sum())
+    print(f"\n{name}, {result.returns.shape[0]} seeds, mean return [95% CI]:")
+    print(f"  first {window} episodes: {bootstrap_mean(first)}")
+    print(f"  last {window} episodes:  {bootstrap_mean(last)}")
+    print(
+        f"  {steps} env steps in {result.train_seconds:.1f} s "
+        f"({steps / result.train_seconds:,.0f} steps/s), compile {result.compile_seconds:.1f} s"
+    )
+
+
+def _grid_spec(args: argparse.Namespace):
+    from dtguided.experiments.grid import scale_spec
+
+    variants = dict(args.variants or [])
+    if args.sizes is not None:
+        variants["maze"] = args.sizes
+    problems = args.problems or tuple(dict.fromkeys(("cartpole", "maze", *variants)))
+    presets = PRESETS if args.preset == "both" else (args.preset,)
+    return scale_spec(
+        args.scale, args.seeds, args.episodes, problems, variants, args.agents, presets
+    )
+
+
+def _executor(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    from dtguided.experiments.executors import ProcessExecutor, RayExecutor
+
+    if args.executor == "process":
+        return ProcessExecutor(args.workers)
+    if args.executor == "ray":
+        try:
+            import ray  # noqa: F401 (checked here for a clear message)
+        except ImportError:
+            parser.error("--executor ray needs Ray: pip install 'dtguided[ray]'")
+        return RayExecutor(args.address, args.retries)
+    return None
+
+
+class _GridProgress:
+    """A bar for the grid's cells and one per job in flight."""
+
+    def __init__(self, total: int):
+        from tqdm import tqdm
+
+        self.tqdm = tqdm
+        self.grid = tqdm(total=total, unit="cell", desc="grid", file=sys.stderr)
+        self.jobs: dict[str, object] = {}
+
+    def on_cell(self, key, ran: bool) -> None:
+        print(f"{'stored' if ran else 'already stored'}: {key.name}", flush=True)
+        self.grid.update(1)
+        bar = self.jobs.pop(f"{key.method} on {key.problem} ({key.preset})", None)
+        if bar is not None:
+            bar.close()
+
+    def progress(self, name: str, done: int, episodes: int) -> None:
+        if name not in self.jobs:
+            self.jobs[name] = self.tqdm(
+                total=episodes,
+                unit="ep",
+                desc=name,
+                leave=False,
+                position=len(self.jobs) + 1,
+                file=sys.stderr,
             )
-    return agents
+        self.jobs[name].update(done - self.jobs[name].n)
+
+    def close(self) -> None:
+        for bar in self.jobs.values():
+            bar.close()
+        self.grid.close()
 
 
 def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from tqdm import tqdm
-
     from dtguided.analysis.report import write_report
-    from dtguided.experiments.executors import GridJobError, ProcessExecutor, RayExecutor
-    from dtguided.experiments.grid import count_cells, run_grid, scale_spec
+    from dtguided.experiments.executors import GridJobError
+    from dtguided.experiments.grid import count_cells, run_grid
     from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.store import Store, StoreError
 
-    presets = PRESETS if args.preset == "both" else (args.preset,)
     try:
-        spec = scale_spec(args.scale, args.seeds, args.episodes, args.sizes, args.agents, presets)
+        spec = _grid_spec(args)
         check_output_dir(args.out)
         args.out.mkdir(parents=True, exist_ok=True)
         store = Store(args.out)
     except (ValueError, StoreError) as error:
         parser.error(str(error))
-    executor = None
-    if args.executor == "process":
-        executor = ProcessExecutor(args.workers)
-    elif args.executor == "ray":
-        try:
-            import ray  # noqa: F401 (checked here for a clear message)
-        except ImportError:
-            parser.error("--executor ray needs Ray: pip install 'dtguided[ray]'")
-        executor = RayExecutor(args.address, args.retries)
+    executor = _executor(args, parser)
+    if store.migrated_from is not None:
+        print(f"migrated {store.file} from schema version {store.migrated_from}", file=sys.stderr)
     total = count_cells(spec)
+    shown = ", ".join(f"{name} {list(v)}" for name, v in spec.problems.items())
     print(
-        f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, "
-        f"maze sizes {list(spec.sizes)}, presets {list(spec.presets)} -> {args.out}",
+        f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, {shown}, "
+        f"presets {list(spec.presets)} -> {args.out}",
         file=sys.stderr,
     )
-    bars: dict[str, tqdm] = {}
-    with store, tqdm(total=total, unit="cell", desc="grid", file=sys.stderr) as grid:
-
-        def on_cell(key, ran: bool) -> None:
-            size = "" if key.maze_size is None else f" m={key.maze_size}"
-            state = "stored" if ran else "already stored"
-            print(f"{state}: {key.agent} on {key.env}{size} ({key.preset})", flush=True)
-            grid.update(1)
-            bar = bars.pop(f"{key.agent} on {key.env} ({key.preset})", None)
-            if bar is not None:
-                bar.close()
-
-        def progress(name: str, done: int, episodes: int) -> None:
-            if name not in bars:
-                bars[name] = tqdm(
-                    total=episodes,
-                    unit="ep",
-                    desc=name,
-                    leave=False,
-                    position=len(bars) + 1,
-                    file=sys.stderr,
-                )
-            bars[name].update(done - bars[name].n)
-
-        try:
-            run_grid(spec, store, executor, on_cell, progress)
-        except (TrainingError, GridJobError) as error:
-            print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
-            return 1
+    bars = _GridProgress(total)
+    try:
+        with store:
+            run_grid(spec, store, executor, bars.on_cell, bars.progress)
+    except (TrainingError, GridJobError) as error:
+        print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
+        return 1
+    finally:
+        bars.close()
     paths = write_report(args.out)
     print(f"wrote {', '.join(str(p) for p in paths)} and the figures in {args.out}")
     return 0
@@ -340,80 +593,37 @@ def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from tqdm import tqdm
+def _migrate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.experiments.store import STORE_NAME, Store, StoreError
 
-    from dtguided.analysis.statistics import bootstrap_mean, phase_means
-    from dtguided.experiments.output import check_output_dir, write_run
-    from dtguided.experiments.presets import make_agent
-    from dtguided.experiments.problems import make_problem
-    from dtguided.experiments.runner import check_combination, run_cell
-    from dtguided.guidance.priors import Prior
-    from dtguided.guidance.schedules import GuidanceSchedule
-
-    problem = make_problem(args.env, args.maze_size)
+    if not (args.dir / STORE_NAME).is_file():
+        parser.error(f"no results store at {str(args.dir / STORE_NAME)!r}")
     try:
-        check_combination(args.agent, problem)
-        if args.out is not None:
-            check_output_dir(args.out)
-    except ValueError as error:
+        with Store(args.dir) as store:
+            before = store.migrated_from
+    except StoreError as error:
         parser.error(str(error))
-    agent = make_agent(args.agent, problem, args.preset)
-    prior = Prior(args.prior or agent.prior.kind, args.temperature or agent.prior.temperature)
-    schedule = agent.schedule
-    if args.schedule is not None or args.decay_steps is not None:
-        schedule = GuidanceSchedule(
-            args.schedule or schedule.kind, steps=args.decay_steps or schedule.steps
-        )
-    agent = replace(
-        agent, prior=prior, schedule=schedule, dt_action=args.dt_action or agent.dt_action
-    )
-    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    print(
-        f"{args.agent} on {problem.name}: {len(seeds)} seeds x {args.episodes} episodes "
-        "(compiling...)",
-        file=sys.stderr,
-    )
-    with tqdm(total=args.episodes, unit="ep", desc="slowest run", file=sys.stderr) as bar:
-
-        def progress(done: int, total: int) -> None:
-            bar.update(done - bar.n)
-
-        try:
-            cell = run_cell(
-                problem.env, agent, seeds, problem.params_for(seeds), args.episodes, progress
-            )
-        except TrainingError as error:
-            print(f"dtguided train: error: {error}", file=sys.stderr)
-            return 1
-    result = cell.result
-    first, last = phase_means(result.returns)
-    window = min(50, args.episodes)
-    steps = int(result.env_steps.sum())
-    print(f"\n{args.agent} on {problem.name}, {len(seeds)} seeds, mean return [95% CI]:")
-    print(f"  first {window} episodes: {bootstrap_mean(first)}")
-    print(f"  last {window} episodes:  {bootstrap_mean(last)}")
-    print(
-        f"  {steps} env steps in {result.train_seconds:.1f} s "
-        f"({steps / result.train_seconds:,.0f} steps/s), compile {result.compile_seconds:.1f} s"
-    )
-    if args.out is not None:
-        meta = {
-            "env": args.env,
-            "maze_size": problem.maze_size,
-            "agent": args.agent,
-            "preset": args.preset,
-            "episodes": args.episodes,
-            "config": agent.describe(),
-            "pretrain_steps": cell.pretrain_steps.tolist(),
-            **cell.notes,
-        }
-        write_run(args.out, seeds, result, meta)
-        print(f"  wrote {args.out / 'episodes.csv'} and {args.out / 'run.json'}")
+    if before is None:
+        print(f"{args.dir / STORE_NAME} is already at the current schema; nothing to do")
+    else:
+        print(f"migrated {args.dir / STORE_NAME} from schema version {before}")
     return 0
 
 
+def _load_plugins(argv: Sequence[str]) -> None:
+    """Import the ``--plugin`` modules before the parser is built from the registries."""
+    early = argparse.ArgumentParser(prog="dtguided", add_help=False)
+    early.add_argument("--plugin", action="append", default=[])
+    known, _ = early.parse_known_args(argv)
+    try:
+        load_plugins(known.plugin)
+    except ValueError as error:
+        early.error(str(error))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    _load_plugins(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     return args.handler(args, args.parser)

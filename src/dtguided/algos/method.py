@@ -178,4 +178,3 @@ def get_method(name: str) -> type[Method]:
 def configure(name: str, problem: Source, preset: str = "paper") -> Method:
     """The method ``name`` as ``preset`` configures it on ``problem``."""
     return get_method(name).configure(problem, preset)
-

@@ -1,9 +1,9 @@
 """Training counted in episodes, every seed of a run vmapped into one jitted program.
 
 One *iteration* collects ``n_steps`` environment steps and (for learning methods) runs the
-method's update; the host repeats jitted iterations until every run has completed the requested number of
-episodes, reporting progress in between. Each run depends only on its own seed: which other
-seeds share the batch, and how long they train, does not change its numbers.
+method's update; the host repeats jitted iterations until every run has completed the requested
+number of episodes, reporting progress in between. Each run depends only on its own seed: which
+other seeds share the batch, and how long they train, does not change its numbers.
 """
 
 from __future__ import annotations
@@ -188,9 +188,7 @@ def _watch_parameters(health: Health, learner: LearnerState, env_steps: jax.Arra
     """Record the first step after which the weights were not finite."""
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(learner)]))
     first = (health.parameters_step < 0) & ~finite
-    return health._replace(
-        parameters_step=jnp.where(first, env_steps, health.parameters_step)
-    )
+    return health._replace(parameters_step=jnp.where(first, env_steps, health.parameters_step))
 
 
 def iteration(state: RunState, env_params: Any, env: Env, method: Method) -> RunState:

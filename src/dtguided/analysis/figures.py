@@ -1,7 +1,10 @@
-"""The paper's four figures from the store, with 95% bootstrap bands and intervals.
+"""The paper's figures, per problem, from the store, with 95% bootstrap bands and intervals.
 
-Colours, hatches and legend order follow the paper (``fig-legend.png``): DT blue, PPO orange,
-TL PPO brown, SE PPO green, DT-guided PPO red, and IL PPO purple.
+Every problem gets its learning curves (one panel per variant: the paper's Figs. 2 and 3); a
+problem with more than one variant also gets its mean return by variant (Fig. 4) and its
+running time per step by variant (Fig. 5). Colours, hatches and legend order are the methods'
+registered ones (the paper's ``fig-legend.png`` for the built-ins: DT blue, PPO orange, TL PPO
+brown, SE PPO green, DT-guided PPO red, IL PPO purple).
 """
 
 from __future__ import annotations
@@ -15,19 +18,26 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from dtguided.analysis.results import AGENT_LABELS, AGENT_ORDER, Cell
+from dtguided.analysis.results import (
+    Cell,
+    as_variant,
+    method_colour,
+    method_hatch,
+    method_label,
+    method_order,
+    problem_label,
+    select,
+    variant_axis,
+    variant_label,
+    variant_order,
+    variants_of,
+)
 from dtguided.analysis.statistics import bootstrap_curve, bootstrap_mean
 
-COLOURS = {
-    "dt": "tab:blue",
-    "ppo": "tab:orange",
-    "tl-ppo": "tab:brown",
-    "se-ppo": "tab:green",
-    "il-ppo": "tab:purple",
-    "dt-ppo": "tab:red",
-}
-HATCHES = {"dt": "|", "ppo": "\\", "tl-ppo": "/", "se-ppo": ".", "il-ppo": "x", "dt-ppo": "-"}
 SMOOTHING = 10  # episodes in the moving average of each run's curve (as the paper's look)
+
+#: Bars of a grouped-bar figure: method -> variant -> (value, low, high).
+Bars = dict[str, dict[int | None, tuple[float, float, float]]]
 
 
 def _smooth(returns: np.ndarray, window: int = SMOOTHING) -> np.ndarray:
@@ -47,103 +57,105 @@ def _save(fig, folder: Path, name: str) -> list[Path]:
 
 
 def _curves(ax, cells: list[Cell], title: str) -> None:
-    for cell in cells:
+    for cell in sorted(cells, key=lambda c: method_order(c.method)):
         mean, low, high = bootstrap_curve(_smooth(cell.returns))
         x = np.arange(mean.size)
-        ax.plot(x, mean, color=COLOURS[cell.agent], label=AGENT_LABELS[cell.agent], lw=1.4)
-        ax.fill_between(x, low, high, color=COLOURS[cell.agent], alpha=0.2, lw=0)
+        colour = method_colour(cell.method)
+        ax.plot(x, mean, color=colour, label=method_label(cell.method), lw=1.4)
+        ax.fill_between(x, low, high, color=colour, alpha=0.2, lw=0)
     ax.set_title(title)
     ax.set_xlabel("Training episode")
     ax.set_ylabel("Accumulated reward")
     ax.grid(alpha=0.3)
 
 
-def learning_curves(cells: list[Cell], folder: Path, preset: str) -> list[Path]:
-    """Fig. 2 (cart pole) and Fig. 3 (one panel per maze size)."""
-    paths = []
-    cart = [c for c in cells if c.env == "cartpole" and c.preset == preset]
-    if cart:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        _curves(ax, cart, f"Cart pole ({preset})")
-        ax.legend(fontsize=8)
-        paths += _save(fig, folder, f"fig2-cartpole-{preset}")
-    sizes = sorted({c.maze_size for c in cells if c.env == "maze" and c.preset == preset})
-    if sizes:
-        cols = min(3, len(sizes))
-        rows = -(-len(sizes) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
-        for ax, size in zip(axes.flat, sizes, strict=False):
-            maze = [c for c in cells if c.maze_size == size and c.preset == preset]
-            _curves(ax, maze, f"m = {size}")
-        for ax in axes.flat[len(sizes) :]:
-            ax.axis("off")
-        axes.flat[0].legend(fontsize=8)
-        fig.suptitle(f"Maze ({preset}): mean over seeds, 95% bootstrap band")
-        fig.tight_layout()
-        paths += _save(fig, folder, f"fig3-maze-curves-{preset}")
-    return paths
+def learning_curves(cells: list[Cell], folder: Path, problem: str, preset: str) -> list[Path]:
+    """Figs. 2 and 3: ``curves-{problem}-{preset}``, one panel per variant of the problem."""
+    cells = select(cells, problem, preset)
+    if not cells:
+        return []
+    variants = variants_of(cells)
+    cols = min(3, len(variants))
+    rows = -(-len(variants) // cols)
+    size = (5 * cols, 3.6 * rows) if cols > 1 else (6, 4)
+    fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False)
+    for ax, variant in zip(axes.flat, variants, strict=False):
+        panel = [c for c in cells if c.variant == variant]
+        _curves(ax, panel, variant_label(problem, variant))
+    for ax in axes.flat[len(variants) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    sep = ": " if cols > 1 else "\n"  # one panel is too narrow for the title on one line
+    fig.suptitle(
+        f"{problem_label(problem)} ({preset}){sep}mean over seeds, smoothed over {SMOOTHING} "
+        "episodes, 95% bootstrap band"
+    )
+    fig.tight_layout()
+    return _save(fig, folder, f"curves-{problem}-{preset}")
 
 
-def _grouped_bars(ax, table: dict[str, dict[int, tuple[float, float, float]]], sizes) -> None:
-    agents = [a for a in AGENT_ORDER if a in table]
-    width = 0.8 / max(len(agents), 1)
-    for i, agent in enumerate(agents):
-        values = [table[agent].get(s, (np.nan, np.nan, np.nan)) for s in sizes]
+def _grouped_bars(ax, table: Bars, variants: list[int | None], axis: str) -> None:
+    methods = sorted(table, key=method_order)
+    width = 0.8 / max(len(methods), 1)
+    for i, method in enumerate(methods):
+        values = [table[method].get(v, (np.nan, np.nan, np.nan)) for v in variants]
         mean = np.array([v[0] for v in values])
         err = np.array([[v[0] - v[1] for v in values], [v[2] - v[0] for v in values]])
         ax.bar(
-            np.arange(len(sizes)) + (i - (len(agents) - 1) / 2) * width,
+            np.arange(len(variants)) + (i - (len(methods) - 1) / 2) * width,
             mean,
             width,
             yerr=err,
             capsize=2,
-            color=COLOURS[agent],
-            hatch=HATCHES[agent],
+            color=method_colour(method),
+            hatch=method_hatch(method),
             edgecolor="black",
             lw=0.4,
-            label=AGENT_LABELS[agent],
+            label=method_label(method),
         )
-    ax.set_xticks(np.arange(len(sizes)), [str(s) for s in sizes])
-    ax.set_xlabel("Maze size m")
+    ax.set_xticks(np.arange(len(variants)), [str(v) for v in variants])
+    ax.set_xlabel(axis)
     ax.grid(axis="y", alpha=0.3)
 
 
-def reward_by_size(cells: list[Cell], folder: Path, preset: str) -> list[Path]:
-    """Fig. 4: mean return over all training episodes by maze size, 95% CIs over seeds."""
-    maze = [c for c in cells if c.env == "maze" and c.preset == preset]
-    if not maze:
+def mean_by_variant(cells: list[Cell], folder: Path, problem: str, preset: str) -> list[Path]:
+    """Fig. 4: ``mean-by-variant-{problem}-{preset}``, the mean return over all training
+    episodes by variant with 95% CIs over seeds; none for a problem with one variant."""
+    cells = select(cells, problem, preset)
+    variants = variants_of(cells)
+    if len(variants) < 2:
         return []
-    table: dict[str, dict[int, tuple[float, float, float]]] = {}
-    for cell in maze:
-        estimate = bootstrap_mean(cell.returns.mean(axis=1))
-        table.setdefault(cell.agent, {})[cell.maze_size] = (
+    table: Bars = {}
+    for cell in cells:
+        estimate = bootstrap_mean(cell.run_means())
+        table.setdefault(cell.method, {})[cell.variant] = (
             estimate.mean,
             estimate.low,
             estimate.high,
         )
-    sizes = sorted({c.maze_size for c in maze})
     fig, ax = plt.subplots(figsize=(7, 4))
-    _grouped_bars(ax, table, sizes)
+    _grouped_bars(ax, table, variants, f"{problem_label(problem)} {variant_axis(problem)}")
     ax.set_ylabel("Mean accumulated reward over training")
-    ax.set_title(f"Maze ({preset}): mean over episodes, 95% CI over seeds")
+    ax.set_title(f"{problem_label(problem)} ({preset}): mean over episodes, 95% CI over seeds")
     ax.legend(fontsize=8, ncol=3)
-    return _save(fig, folder, f"fig4-maze-reward-by-size-{preset}")
+    return _save(fig, folder, f"mean-by-variant-{problem}-{preset}")
 
 
-def time_per_step(cells_table: pd.DataFrame, folder: Path, preset: str) -> list[Path]:
-    """Fig. 5: the paper's running time per step (a cell's wall time / one run's env steps)."""
-    maze = cells_table[(cells_table["env"] == "maze") & (cells_table["preset"] == preset)]
-    if maze.empty:
+def time_per_step(cell_table: pd.DataFrame, folder: Path, problem: str, preset: str) -> list[Path]:
+    """Fig. 5: ``time-per-step-{problem}-{preset}``, the paper's running time per step (a
+    cell's wall time / one run's env steps) by variant; none for a problem with one variant."""
+    rows = cell_table[(cell_table["problem"] == problem) & (cell_table["preset"] == preset)]
+    table: Bars = {}
+    for row in rows.itertuples():
+        value = row.wall_seconds / (row.env_steps / row.seeds)
+        table.setdefault(row.method, {})[as_variant(row.variant)] = (value, value, value)
+    variants = sorted({v for by_variant in table.values() for v in by_variant}, key=variant_order)
+    if len(variants) < 2:
         return []
-    table: dict[str, dict[int, tuple[float, float, float]]] = {}
-    for row in maze.itertuples():
-        per_run_steps = row.env_steps / row.seeds
-        value = row.wall_seconds / per_run_steps
-        table.setdefault(row.agent, {})[int(row.maze_size)] = (value, value, value)
     fig, ax = plt.subplots(figsize=(7, 4))
-    _grouped_bars(ax, table, sorted({s for t in table.values() for s in t}))
+    _grouped_bars(ax, table, variants, f"{problem_label(problem)} {variant_axis(problem)}")
     ax.set_ylabel("Seconds per step (all seeds in parallel)")
     ax.set_yscale("log")
-    ax.set_title(f"Maze ({preset}): running time per step")
+    ax.set_title(f"{problem_label(problem)} ({preset}): running time per step")
     ax.legend(fontsize=8, ncol=3)
-    return _save(fig, folder, f"fig5-maze-time-per-step-{preset}")
+    return _save(fig, folder, f"time-per-step-{problem}-{preset}")

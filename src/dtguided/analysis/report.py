@@ -2,11 +2,16 @@
 
 Definitions used throughout (the paper gives none):
 - *initial phase*: the first 50 training episodes; *after convergence*: the last 50;
-- a *gain* of DT-guided PPO over PPO is ``(R_dt_ppo - R_ppo) / (R_ppo - R_worst)``, returns
-  measured above the worst possible return (0 on cart pole, -1 on the maze) so that a
+- a *gain* of DT-guided PPO (``paper_values.TREATMENT``) over PPO (``paper_values.BASELINE``)
+  is ``(R_dt_ppo - R_ppo) / (R_ppo - R_worst)``, returns measured above the worst possible
+  return of the problem (its ``return_range``: 0 on cart pole, -1 on the maze) so that a
   percentage of a negative maze return means something;
 - intervals are 95% percentile bootstraps over seeds (10,000 resamples, seeded), paired by seed
-  where two agents are compared (seed k is the same maze for every agent).
+  where two methods are compared (seed k is the same maze for every method).
+
+Sections are per preset and per problem, read from the store and the registries; a problem or
+method of a plugin that is not loaded here is reported under its name, and skipped (with one
+sentence) where its return range is needed.
 """
 
 from __future__ import annotations
@@ -17,24 +22,32 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from rliable import library as rly
 from rliable import metrics
 
 from dtguided.analysis import figures, paper_values
 from dtguided.analysis.results import (
-    AGENT_LABELS,
-    AGENT_ORDER,
-    RETURN_RANGE,
     Cell,
+    as_variant,
+    cell_name,
     cells_from,
     find,
+    method_label,
+    method_order,
+    preset_order,
+    problem_label,
+    problem_order,
+    return_range,
+    select,
+    variant_axis,
+    variants_of,
 )
-from dtguided.analysis.statistics import bootstrap_mean, paired_relative_gain
+from dtguided.analysis.statistics import Estimate, bootstrap_mean, paired_relative_gain
 from dtguided.experiments.store import Store
 
 PHASE = 50
 WINDOW = 10  # episodes averaged around each of the paper's read-off points
-LARGE_MAZE = 6
 RLIABLE_REPS = 1000  # probability of improvement costs a Mann-Whitney U test per resample
 
 
@@ -42,6 +55,7 @@ RLIABLE_REPS = 1000  # probability of improvement costs a Mann-Whitney U test pe
 class Table:
     header: list[str]
     rows: list[list[str]]
+    caption: str = ""  # written just before the table: what its numbers are
 
 
 @dataclass
@@ -52,130 +66,201 @@ class Section:
     figures: list[Path] = field(default_factory=list)
 
 
-def _fmt(estimate, digits: int = 2) -> str:
+def _fmt(estimate: Estimate, digits: int = 2) -> str:
     return f"{estimate.mean:.{digits}f} [{estimate.low:.{digits}f}, {estimate.high:.{digits}f}]"
 
 
-def _pct(estimate) -> str:
+def _pct(estimate: Estimate) -> str:
     return f"{estimate.mean:+.0%} [{estimate.low:+.0%}, {estimate.high:+.0%}]"
 
 
-def _cartpole_section(cells: list[Cell], preset: str, folder: Path) -> Section | None:
-    cart = [c for c in cells if c.env == "cartpole" and c.preset == preset]
-    if not cart:
-        return None
-    section = Section(f"Cart pole, Fig. 2 ({preset})")
-    episodes = cart[0].returns.shape[1]
-    points = [e for e in paper_values.CARTPOLE_EPISODES if e < episodes]
-    header = ["agent"] + [f"{kind} ep. {e}" for e in points for kind in ("paper", "ours")]
+def _not_loaded(problem: str, what: str) -> str:
+    return (
+        f"{problem_label(problem)}: {what} skipped, its plugin is not loaded here "
+        "(no return range to measure from)."
+    )
+
+
+def _methods(cells: list[Cell]) -> list[str]:
+    return sorted({c.method for c in cells}, key=method_order)
+
+
+def _problems(cells: list[Cell]) -> list[str]:
+    return sorted({c.problem for c in cells}, key=problem_order)
+
+
+def _mean_table(cells: list[Cell], problem: str, preset: str) -> Table:
+    """Fig. 4's numbers: variants (rows) x methods (cols), the paper's value beside ours
+    for the methods that the paper reports on this problem."""
+    paper = paper_values.PAPER_MEANS.get(problem, {})
+    header = [variant_axis(problem) if variants_of(cells) != [None] else "problem"]
+    for method in _methods(cells):
+        if method in paper:
+            header.append(f"{method_label(method)} (paper)")
+        header.append(f"{method_label(method)} (ours)")
     rows = []
-    for cell in cart:
-        row = [AGENT_LABELS[cell.agent]]
-        paper = paper_values.CARTPOLE_CURVE.get(cell.agent)
+    for variant in variants_of(cells):
+        row = [cell_name(problem, variant) if variant is None else str(variant)]
+        for method in _methods(cells):
+            if method in paper:
+                value = paper[method].get(variant)
+                row.append("-" if value is None else f"{value:.2f}")
+            cell = find(cells, problem, method, preset, variant)
+            row.append("-" if cell is None else _fmt(bootstrap_mean(cell.run_means())))
+        rows.append(row)
+    return Table(header, rows, _mean_caption(problem, variants_of(cells)))
+
+
+def _curve_table(cells: list[Cell], problem: str) -> Table | None:
+    """Fig. 2's read-off points: our mean return over ``[e, e + WINDOW)`` beside the paper's
+    return at episode e."""
+    paper = paper_values.PAPER_CURVES.get(problem)
+    episodes = cells[0].returns.shape[1]
+    points = [e for e in paper_values.CURVE_EPISODES if e < episodes]
+    if paper is None or not points:
+        return None
+    header = ["method"] + [f"{kind} ep. {e}" for e in points for kind in ("paper", "ours")]
+    rows = []
+    for cell in cells:
+        label = method_label(cell.method)
+        row = [label if cell.variant is None else f"{label}, {cell.name}"]
+        values = paper.get(cell.method)
         for i, e in enumerate(points):
             window = cell.returns[:, e : e + WINDOW].mean(axis=1)
-            row += [str(paper[i]) if paper else "-", _fmt(bootstrap_mean(window), 1)]
+            row += [str(values[i]) if values else "-", _fmt(bootstrap_mean(window), 1)]
         rows.append(row)
-    section.text.append(
-        f"Ours: mean return over episodes [e, e+{WINDOW}) with a 95% CI over "
-        f"{cart[0].returns.shape[0]} seeds; the paper's values are read off its figure."
+    caption = (
+        f"Fig. 2's read-off points. Ours: mean return over episodes [e, e+{WINDOW}) with a 95% "
+        "CI over seeds; the paper's values are read off its figure."
     )
-    section.tables.append(Table(header, rows))
-    section.figures += [
-        p for p in figures.learning_curves(cart, folder, preset) if p.suffix == ".png"
+    return Table(header, rows, caption)
+
+
+def _problem_figures(cells, cell_table, problem: str, preset: str, folder: Path) -> list[Path]:
+    paths = figures.learning_curves(cells, folder, problem, preset)
+    paths += figures.mean_by_variant(cells, folder, problem, preset)
+    paths += figures.time_per_step(cell_table, folder, problem, preset)
+    return [p for p in paths if p.suffix == ".png"]
+
+
+def _problem_text(problem: str, variants: list[int | None]) -> str:
+    """Which paper figure the section is, and what its figures show."""
+    figure = paper_values.PAPER_FIGURES.get(problem)
+    where = f"The paper's {figure}." if figure else "The paper has no figure of it."
+    if variants == [None]:
+        return f"{where} Figure: learning curves."
+    axis = variant_axis(problem)
+    shown = f"; the mean return and the running time per step by {axis}"
+    return f"{where} Figures: learning curves (one panel per {axis}){shown * (len(variants) > 1)}."
+
+
+def _mean_caption(problem: str, variants: list[int | None]) -> str:
+    paper = (
+        "; the paper's values (Fig. 4) are read off its figure"
+        if problem in paper_values.PAPER_MEANS
+        else ""
+    )
+    return (
+        "Mean return over all training episodes of a run, mean over seeds [95% CI], by "
+        f"{'' if variants == [None] else variant_axis(problem) + ' and '}method{paper}."
+    )
+
+
+def _problem_section(cells, cell_table, problem: str, preset: str, folder: Path) -> Section:
+    """One problem under one preset: its numbers beside the paper's, and its figures."""
+    cells = select(cells, problem, preset)
+    figure = paper_values.PAPER_FIGURES.get(problem)
+    title = problem_label(problem) + (f", {figure}" if figure else "")
+    section = Section(f"{title} ({preset})", [_problem_text(problem, variants_of(cells))])
+    section.tables.append(_mean_table(cells, problem, preset))
+    curve = _curve_table(cells, problem)
+    if curve is not None:
+        section.tables.append(curve)
+    section.figures += _problem_figures(cells, cell_table, problem, preset, folder)
+    return section
+
+
+def _pairs(cells: list[Cell], preset: str) -> list[tuple[Cell, Cell]]:
+    """(treatment, baseline) cells of every problem and variant where both ran, same seeds."""
+    pairs = []
+    for cell in cells:
+        if cell.method == paper_values.TREATMENT and cell.preset == preset:
+            base = find(cells, cell.problem, paper_values.BASELINE, preset, cell.variant)
+            if base is not None and np.array_equal(base.seeds, cell.seeds):
+                pairs.append((cell, base))
+    return pairs
+
+
+def _phase(returns: np.ndarray, initial: bool) -> np.ndarray:
+    """Each run's mean return over the initial phase, or after convergence."""
+    window = min(PHASE, returns.shape[1])
+    return (returns[:, :window] if initial else returns[:, -window:]).mean(axis=1)
+
+
+def _pair_row(guided: Cell, base: Cell) -> tuple[list[str], list[Estimate | None]]:
+    """A pair's differences and gains in both phases; no gains (None) without R_worst."""
+    bounds = return_range(guided.problem)
+    row, gains = [guided.name], []
+    for initial in (True, False):
+        treated, baseline = _phase(guided.returns, initial), _phase(base.returns, initial)
+        gain = None if bounds is None else paired_relative_gain(treated, baseline, bounds[0])
+        row += [_fmt(bootstrap_mean(treated - baseline)), "-" if gain is None else _pct(gain)]
+        gains.append(gain)
+    return row, gains
+
+
+def _claims_header() -> list[str]:
+    return ["cell"] + [
+        f"{kind}, {phase} {PHASE}" for phase in ("first", "last") for kind in ("difference", "gain")
     ]
-    return section
 
 
-def _maze_section(cells: list[Cell], cell_table, preset: str, folder: Path) -> Section | None:
-    maze = [c for c in cells if c.env == "maze" and c.preset == preset]
-    if not maze:
-        return None
-    section = Section(f"Maze, Fig. 3-5 ({preset})")
-    sizes = sorted({c.maze_size for c in maze})
-    agents = [a for a in AGENT_ORDER if any(c.agent == a for c in maze)]
-    header = ["m"] + [f"{AGENT_LABELS[a]} ({k})" for a in agents for k in ("paper", "ours")]
-    rows = []
-    for size in sizes:
-        row = [str(size)]
-        for agent in agents:
-            cell = find(maze, "maze", agent, preset, size)
-            paper = paper_values.MAZE_MEAN.get(agent, {}).get(size)
-            row.append("-" if paper is None else f"{paper:.2f}")
-            row.append("-" if cell is None else _fmt(bootstrap_mean(cell.returns.mean(axis=1))))
-        rows.append(row)
-    section.text.append(
-        "Fig. 4: mean return over all training episodes of a run, mean over seeds [95% CI]."
-    )
-    section.tables.append(Table(header, rows))
-    paths = figures.learning_curves(maze, folder, preset)
-    paths += figures.reward_by_size(maze, folder, preset)
-    paths += figures.time_per_step(cell_table, folder, preset)
-    section.figures += [p for p in paths if p.suffix == ".png"]
-    return section
+def _large(cell: Cell) -> bool:
+    """Whether the "after convergence in large mazes" claim is about this cell."""
+    problem, smallest = paper_values.CONVERGED_CLAIM
+    return cell.problem == problem and cell.variant is not None and cell.variant >= smallest
 
 
 def _claims_section(cells: list[Cell], preset: str) -> Section | None:
-    pairs = []
-    for cell in cells:
-        if cell.agent == "dt-ppo" and cell.preset == preset:
-            base = find(cells, cell.env, "ppo", preset, cell.maze_size)
-            if base is not None and np.array_equal(base.seeds, cell.seeds):
-                pairs.append((cell, base))
+    pairs = _pairs(cells, preset)
     if not pairs:
         return None
+    treated, base = (method_label(m) for m in (paper_values.TREATMENT, paper_values.BASELINE))
     section = Section(f"The headline claims ({preset})")
-    rows, initial, converged = [], [], []
-    for guided, base in pairs:
-        worst = RETURN_RANGE[guided.env][0]
-        window = min(PHASE, guided.returns.shape[1])
-        first = paired_relative_gain(
-            guided.returns[:, :window].mean(1), base.returns[:, :window].mean(1), worst
-        )
-        last = paired_relative_gain(
-            guided.returns[:, -window:].mean(1), base.returns[:, -window:].mean(1), worst
-        )
-        initial.append((first, guided.problem))
-        if guided.env == "maze" and guided.maze_size >= LARGE_MAZE:
-            converged.append((last, guided.problem))
-        diff_first = bootstrap_mean(
-            guided.returns[:, :window].mean(1) - base.returns[:, :window].mean(1)
-        )
-        diff_last = bootstrap_mean(
-            guided.returns[:, -window:].mean(1) - base.returns[:, -window:].mean(1)
-        )
-        rows.append([guided.problem, _fmt(diff_first), _pct(first), _fmt(diff_last), _pct(last)])
-    section.tables.append(
-        Table(
-            [
-                "problem",
-                f"difference, first {PHASE}",
-                f"gain, first {PHASE}",
-                f"difference, last {PHASE}",
-                f"gain, last {PHASE}",
-            ],
-            rows,
-        )
+    caption = (
+        f"{treated} against {base}, paired by seed, on every cell where both ran: difference "
+        f"of returns and gain (R_{treated} - R_{base}) / (R_{base} - R_worst) [95% CI]."
     )
-    section.text.append(_verdict("initial phase", initial, paper_values.INITIAL_GAIN))
-    if converged:
-        section.text.append(
-            _verdict(
-                f"after convergence, mazes m >= {LARGE_MAZE}",
-                converged,
-                paper_values.CONVERGED_GAIN,
-            )
-        )
-    else:
-        section.text.append(
-            f"No maze of size >= {LARGE_MAZE} in the store: the paper's "
-            "'after convergence in large mazes' claim is not tested here."
-        )
+    rows, initial, converged = [], [], []
+    for guided, baseline in pairs:
+        row, (first, last) = _pair_row(guided, baseline)
+        rows.append(row)
+        if first is not None:
+            initial.append((first, guided.name))
+            if _large(guided):
+                converged.append((last, guided.name))
+    section.tables.append(Table(_claims_header(), rows, caption))
+    missing = [p for p in _problems([g for g, _ in pairs]) if return_range(p) is None]
+    section.text += [_not_loaded(p, "gains") for p in missing]
+    if initial:
+        section.text.append(_verdict("initial phase", initial, paper_values.INITIAL_GAIN))
+    section.text.append(_converged_verdict(converged))
     return section
 
 
-def _verdict(phase: str, gains, claimed: float) -> str:
-    best, problem = max(gains, key=lambda g: g[0].mean)
+def _converged_verdict(converged: list[tuple[Estimate, str]]) -> str:
+    problem, smallest = paper_values.CONVERGED_CLAIM
+    where = f"{problem_label(problem)} {variant_axis(problem)} >= {smallest}"
+    if converged:
+        return _verdict(f"after convergence, {where}", converged, paper_values.CONVERGED_GAIN)
+    return (
+        f"No cell of {where} in the store: the paper's 'after convergence in large mazes' "
+        "claim is not tested here."
+    )
+
+
+def _verdict(phase: str, gains: list[tuple[Estimate, str]], claimed: float) -> str:
+    best, name = max(gains, key=lambda g: g[0].mean)
     if best.high < claimed:
         finding = f"our interval lies below the paper's 'up to {claimed:.0%}': not reproduced"
     elif best.low > claimed:
@@ -184,7 +269,7 @@ def _verdict(phase: str, gains, claimed: float) -> str:
         finding = (
             f"our interval contains the paper's 'up to {claimed:.0%}': consistent, not rejected"
         )
-    return f"{phase}: the largest gain is {_pct(best)} ({problem}); {finding}."
+    return f"{phase}: the largest gain is {_pct(best)} ({name}); {finding}."
 
 
 def _interval(point, interval) -> str:
@@ -208,136 +293,148 @@ def _estimates(scores, func):
         np.random.set_state(state)
 
 
+def _scores(cells: list[Cell]) -> dict[str, np.ndarray]:
+    """Per method that ran on every task (variant) with the same number of runs, its
+    ``[runs, tasks]`` normalised scores; cells of one problem and preset."""
+    tasks = variants_of(cells)
+    by_key = {(c.method, c.variant): c for c in cells}
+    scores = {}
+    for method in _methods(cells):
+        runs = [by_key[method, t].normalised().mean(1) for t in tasks if (method, t) in by_key]
+        if len(runs) == len(tasks) and len({r.size for r in runs}) == 1:
+            scores[method] = np.stack(runs, 1)
+    return scores
+
+
+def _rliable_tables(cells: list[Cell], problem: str) -> list[Table]:
+    """IQM per method, and P(TREATMENT > X) for every other method, on one problem."""
+    scores, label = _scores(cells), problem_label(problem)
+    if not scores:
+        return []
+    point, interval = _estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]))
+    rows = [[method_label(m), _interval(point[m], interval[m])] for m in scores]
+    tables = [Table([f"{label}: method", "IQM [95% CI]"], rows)]
+    treatment = paper_values.TREATMENT
+    if treatment not in scores or len(scores) < 2:
+        return tables
+    pairs = {m: (scores[treatment], scores[m]) for m in scores if m != treatment}
+    point, interval = _estimates(pairs, metrics.probability_of_improvement)
+    rows = [[method_label(m), _interval(point[m], interval[m])] for m in pairs]
+    header = [f"{label}: P({method_label(treatment)} > X)", "probability [95% CI]"]
+    return [*tables, Table(header, rows)]
+
+
 def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
-    groups = {}
-    for cell in cells:
-        if cell.preset == preset:
-            groups.setdefault(cell.env, {}).setdefault(cell.agent, {})[cell.maze_size] = cell
+    cells = [c for c in cells if c.preset == preset]
+    if not cells:
+        return None
     section = Section(f"Aggregate statistics with rliable ({preset})")
     section.text.append(
         "Score of a run: its mean return over all training episodes, normalised to [0, 1] by "
-        "the worst and best possible returns. Tasks: cart pole alone, or every maze size. "
-        "IQM and probability of improvement with 95% stratified-bootstrap CIs "
-        f"({RLIABLE_REPS} resamples)."
+        "the problem's worst and best possible returns. Tasks: the problem's variants (cart "
+        "pole alone, or every maze size). IQM and probability of improvement with 95% "
+        f"stratified-bootstrap CIs ({RLIABLE_REPS} resamples)."
     )
-    for env, by_agent in groups.items():
-        tasks = sorted({size for agent in by_agent.values() for size in agent}, key=str)
-        scores = {}
-        for agent, by_size in by_agent.items():
-            if all(t in by_size for t in tasks):
-                scores[agent] = np.stack([by_size[t].normalised().mean(1) for t in tasks], 1)
-        if not scores:
-            continue
-        point, interval = _estimates(
-            scores,
-            lambda x: np.array([metrics.aggregate_iqm(x)]),
-        )
-        rows = [
-            [
-                AGENT_LABELS[a],
-                _interval(point[a], interval[a]),
-            ]
-            for a in AGENT_ORDER
-            if a in scores
-        ]
-        section.tables.append(Table([f"{env}: agent", "IQM [95% CI]"], rows))
-        if "dt-ppo" in scores:
-            pairs = {
-                a: (scores["dt-ppo"], scores[a])
-                for a in AGENT_ORDER
-                if a in scores and a != "dt-ppo"
-            }
-            if pairs:
-                point, interval = _estimates(
-                    pairs,
-                    metrics.probability_of_improvement,
-                )
-                rows = [
-                    [
-                        AGENT_LABELS[a],
-                        _interval(point[a], interval[a]),
-                    ]
-                    for a in pairs
-                ]
-                section.tables.append(
-                    Table([f"{env}: P(DT-guided PPO > X)", "probability [95% CI]"], rows)
-                )
+    for problem in _problems(cells):
+        if return_range(problem) is None:
+            section.text.append(_not_loaded(problem, "aggregate statistics"))
+        else:
+            section.tables += _rliable_tables(select(cells, problem, preset), problem)
     return section
 
 
-def _cost_section(cell_table) -> Section:
-    rows = []
-    for row in cell_table.itertuples():
-        per_run = row.env_steps / row.seeds
-        rows.append(
-            [
-                row.env if row.env == "cartpole" else f"maze{int(row.maze_size)}",
-                row.agent,
-                row.preset,
-                str(row.seeds),
-                f"{row.wall_seconds:.1f}",
-                f"{row.compile_seconds:.1f}",
-                f"{row.env_steps:,}",
-                f"{row.wall_seconds / per_run:.2e}",
-                f"{row.env_steps / row.wall_seconds:,.0f}",
-            ]
-        )
+def _cost_row(row) -> list[str]:
+    per_run = row.env_steps / row.seeds
+    return [
+        cell_name(row.problem, as_variant(row.variant)),
+        row.method,
+        row.preset,
+        str(row.seeds),
+        f"{row.wall_seconds:.1f}",
+        f"{row.compile_seconds:.1f}",
+        f"{row.pretrain_seconds:.1f}",
+        f"{row.env_steps:,}",
+        f"{row.wall_seconds / per_run:.2e}",
+        f"{row.env_steps / row.wall_seconds:,.0f}",
+    ]
+
+
+def _cost_order(row) -> tuple:
+    return (
+        preset_order(row.preset),
+        problem_order(row.problem),
+        -1 if as_variant(row.variant) is None else as_variant(row.variant),
+        method_order(row.method),
+    )
+
+
+COST_HEADER = [
+    "cell",
+    "method",
+    "preset",
+    "seeds",
+    "wall s",
+    "compile s",
+    "pretrain s",
+    "env steps",
+    "s per step (paper's def.)",
+    "steps/s",
+]
+
+
+def _cost_section(cell_table: pd.DataFrame) -> Section:
+    rows = [_cost_row(r) for r in sorted(cell_table.itertuples(), key=_cost_order)]
     total = cell_table["wall_seconds"].sum()
+    text = (
+        f"Total wall time of the stored cells: {total:.0f} s. A job trains all variants of a "
+        "problem for one method in one program; its wall time (compile and pretraining "
+        "included) is shared among its cells in proportion to their env steps. Time per step "
+        "is the paper's definition: a cell's wall time divided by one run's env steps (all "
+        "seeds run in parallel)."
+    )
+    return Section("Cost", [text], [Table(COST_HEADER, rows)])
+
+
+def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[str]) -> Section:
+    problems = [
+        f"{problem_label(p)} ({', '.join(c.name for c in _unique_variants(cells, p))})"
+        for p in _problems(cells)
+    ]
+    treated, base = (method_label(m) for m in (paper_values.TREATMENT, paper_values.BASELINE))
     return Section(
-        "Cost",
+        "Setup",
         [
-            f"Total wall time of the stored cells: {total:.0f} s. "
-            "A job trains all maze sizes of an agent in one program; its wall time "
-            "(compile included) is shared among its cells in proportion to their env steps. "
-            "Time per step is the paper's definition: a cell's wall time divided by "
-            "one run's env steps (all seeds run in parallel)."
-        ],
-        [
-            Table(
-                [
-                    "problem",
-                    "agent",
-                    "preset",
-                    "seeds",
-                    "wall s",
-                    "compile s",
-                    "env steps",
-                    "s per step (paper's def.)",
-                    "steps/s",
-                ],
-                rows,
-            )
+            f"{len(cell_table)} cells, presets: {', '.join(presets)}; seeds per cell: "
+            f"{', '.join(sorted({str(s) for s in cell_table['seeds']}))}; episodes per run: "
+            f"{', '.join(sorted({str(e) for e in cell_table['episodes']}))}.",
+            f"Problems: {'; '.join(problems)}. Methods: "
+            f"{', '.join(method_label(m) for m in _methods(cells))}.",
+            f"Definitions: initial phase = first {PHASE} episodes, after convergence = last "
+            f"{PHASE}; gain = (R_{treated} - R_{base}) / (R_{base} - R_worst) with R_worst the "
+            "problem's worst possible return; 95% percentile bootstrap CIs over seeds, paired "
+            "by seed between methods.",
         ],
     )
 
 
+def _unique_variants(cells: list[Cell], problem: str) -> list[Cell]:
+    """One cell per variant of the problem (for its cells' names), in order."""
+    by_variant = {c.variant: c for c in cells if c.problem == problem}
+    return [by_variant[v] for v in variants_of(list(by_variant.values()))]
+
+
 def build(store: Store, folder: Path) -> list[Section]:
+    """The report's sections (writing its figures into ``folder``): setup, then per preset
+    one section per problem, the headline claims and rliable's aggregates, then the cost."""
     cells = cells_from(store.episodes())
     cell_table = store.cells()
-    presets = [p for p in ("paper", "original-code") if any(c.preset == p for c in cells)]
-    sections = [
-        Section(
-            "Setup",
-            [
-                f"{len(cell_table)} cells, presets: {', '.join(presets)}; seeds per cell: "
-                f"{', '.join(sorted({str(s) for s in cell_table['seeds']}))}; episodes per run: "
-                f"{', '.join(sorted({str(e) for e in cell_table['episodes']}))}.",
-                "Definitions: initial phase = first 50 episodes, after convergence = last 50; "
-                "gain = (R_DT-guided - R_PPO) / (R_PPO - R_worst) with R_worst the worst "
-                "possible return; "
-                "95% percentile bootstrap CIs over seeds, paired by seed between agents.",
-            ],
-        )
-    ]
+    presets = sorted({c.preset for c in cells}, key=preset_order)
+    sections = [_setup_section(cells, cell_table, presets)]
     for preset in presets:
-        for part in (
-            _cartpole_section(cells, preset, folder),
-            _maze_section(cells, cell_table, preset, folder),
-            _claims_section(cells, preset),
-            _rliable_section(cells, preset),
-        ):
-            if part is not None:
-                sections.append(part)
+        problems = _problems([c for c in cells if c.preset == preset])
+        sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
+        extra = (_claims_section(cells, preset), _rliable_section(cells, preset))
+        sections += [s for s in extra if s is not None]
     sections.append(_cost_section(cell_table))
     return sections
 
@@ -349,6 +446,7 @@ def to_markdown(sections: list[Section]) -> str:
         for paragraph in section.text:
             lines += [paragraph, ""]
         for table in section.tables:
+            lines += [table.caption, ""] if table.caption else []
             lines.append("| " + " | ".join(table.header) + " |")
             lines.append("|" + "---|" * len(table.header))
             lines += ["| " + " | ".join(row) + " |" for row in table.rows]
@@ -370,6 +468,7 @@ def to_html(sections: list[Section]) -> str:
         parts.append(f"<h2>{html.escape(section.title)}</h2>")
         parts += [f"<p>{html.escape(p)}</p>" for p in section.text]
         for table in section.tables:
+            parts += [f"<p>{html.escape(table.caption)}</p>"] if table.caption else []
             head = "".join(f"<th>{html.escape(h)}</th>" for h in table.header)
             body = "".join(
                 "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>"

@@ -1,4 +1,10 @@
-"""The store's episodes as arrays: one ``[runs, episodes]`` matrix of returns per cell."""
+"""The store's episodes as arrays (one ``[runs, episodes]`` matrix of returns per cell), and
+what the analysis needs to know of each problem and method, read from their registries.
+
+A store may hold problems or methods of a user plugin that is not loaded in this process: they
+get fallbacks here (their name as label, a colour from :data:`FALLBACK_COLOURS`, no return
+range) so that the report never fails on them.
+"""
 
 from __future__ import annotations
 
@@ -7,60 +13,185 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-AGENT_ORDER = ("dt", "ppo", "tl-ppo", "se-ppo", "il-ppo", "dt-ppo")
-AGENT_LABELS = {
-    "dt": "DT",
-    "ppo": "PPO",
-    "tl-ppo": "TL PPO",
-    "se-ppo": "SE PPO",
-    "il-ppo": "IL PPO",
-    "dt-ppo": "DT-guided PPO",
-}
-#: The worst and best possible returns of an episode, for normalised scores.
-RETURN_RANGE = {"cartpole": (0.0, 100.0), "maze": (-1.0, 1.0)}
+import dtguided.problems  # noqa: F401 (registers the paper's problems)
+from dtguided.algos.method import Method, get_method, method_names
+from dtguided.algos.presets import PRESETS
+from dtguided.problems.problem import find_problem, problem_names
+
+#: Colours of the methods that are not registered here, given in order of first appearance
+#: (none is a built-in method's colour).
+FALLBACK_COLOURS = (
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+    "tab:gray",
+    "black",
+    "gold",
+    "navy",
+    "lime",
+)
+_FALLBACKS: dict[str, str] = {}
+
+
+def _method(name: str) -> type[Method] | None:
+    try:
+        return get_method(name)
+    except ValueError:
+        return None
+
+
+def method_label(name: str) -> str:
+    """The method's legend label; its name where it is not registered here."""
+    method = _method(name)
+    return name if method is None else method.label
+
+
+def method_colour(name: str) -> str:
+    """The method's registered colour; else the next unused one of the fallback cycle, the same
+    for that name for the rest of the process (so every figure of a report agrees)."""
+    method = _method(name)
+    if method is not None:
+        return method.colour
+    if name not in _FALLBACKS:
+        _FALLBACKS[name] = FALLBACK_COLOURS[len(_FALLBACKS) % len(FALLBACK_COLOURS)]
+    return _FALLBACKS[name]
+
+
+def method_hatch(name: str) -> str:
+    method = _method(name)
+    return "" if method is None else method.hatch
+
+
+def method_order(name: str) -> tuple[int, int, str]:
+    """Sort key: registration order (the paper's legend order), then unregistered by name."""
+    names = method_names()
+    return (0, names.index(name), "") if name in names else (1, 0, name)
+
+
+def problem_order(name: str) -> tuple[int, int, str]:
+    """Sort key: registration order, then unregistered problems by name."""
+    names = problem_names()
+    return (0, names.index(name), "") if name in names else (1, 0, name)
+
+
+def preset_order(preset: str) -> tuple[int, int, str]:
+    """Sort key: the presets' own order (``paper`` first), then unknown ones by name."""
+    return (0, PRESETS.index(preset), "") if preset in PRESETS else (1, 0, preset)
+
+
+def variant_order(variant: int | None) -> int:
+    return -1 if variant is None else variant
+
+
+def problem_label(name: str) -> str:
+    """The problem's label ("Cart pole"); its name where it is not registered here."""
+    problem = find_problem(name)
+    return name if problem is None else problem.label
+
+
+def return_range(name: str) -> tuple[float, float] | None:
+    """The worst and best returns of an episode; None where the problem is not registered."""
+    problem = find_problem(name)
+    return None if problem is None else tuple(problem.return_range)
+
+
+def variant_label(name: str, variant: int | None) -> str:
+    """A variant as figure titles write it: "size = 5" ("" for a problem without variants)."""
+    return "" if variant is None else f"{variant_axis(name)} = {variant}"
+
+
+def variant_axis(name: str) -> str:
+    """What the problem's variants are ("size"), for axis labels and table headers."""
+    problem = find_problem(name)
+    return problem.variants.name if problem is not None and problem.variants else "variant"
+
+
+def cell_name(name: str, variant: int | None) -> str:
+    """A cell's short name ("cartpole", "maze5"), for unregistered problems too."""
+    problem = find_problem(name)
+    if problem is not None:
+        return problem.cell_name(variant)
+    return name if variant is None else f"{name}{variant}"
+
+
+def as_variant(value) -> int | None:
+    """A stored variant (NULL reads back as NaN or <NA>) as an int or None."""
+    return None if pd.isna(value) else int(value)
 
 
 @dataclass(frozen=True)
 class Cell:
-    env: str
-    maze_size: int | None
-    agent: str
+    problem: str
+    variant: int | None
+    method: str
     preset: str
     seeds: np.ndarray  # [runs]
     returns: np.ndarray  # [runs, episodes]
 
     @property
-    def problem(self) -> str:
-        return "cartpole" if self.maze_size is None else f"maze{self.maze_size}"
+    def name(self) -> str:
+        return cell_name(self.problem, self.variant)
+
+    def run_means(self) -> np.ndarray:
+        """Each run's mean return over all its training episodes (``[runs]``)."""
+        return self.returns.mean(axis=1)
 
     def normalised(self) -> np.ndarray:
-        worst, best = RETURN_RANGE[self.env]
+        """Returns mapped to [0, 1] by the problem's return range; a ValueError where the
+        problem is not registered here (there is no range to normalise by)."""
+        bounds = return_range(self.problem)
+        if bounds is None:
+            raise ValueError(
+                f"problem {self.problem!r} is not registered (its plugin is not loaded): "
+                "no return range to normalise by"
+            )
+        worst, best = bounds
         return (self.returns - worst) / (best - worst)
 
 
+def _sort_key(cell: Cell) -> tuple:
+    return (
+        preset_order(cell.preset),
+        problem_order(cell.problem),
+        variant_order(cell.variant),
+        method_order(cell.method),
+    )
+
+
 def cells_from(episodes: pd.DataFrame) -> list[Cell]:
-    """Group the joined episode rows into cells, agents in the paper's legend order."""
+    """Group the joined episode rows into cells, ordered by preset, problem, variant and the
+    methods' legend order; unregistered methods get their fallback colours in that order."""
     cells = []
-    frame = episodes.assign(maze_size=episodes["maze_size"].astype("Int64"))
-    keys = ["env", "maze_size", "agent", "preset"]
-    for (env, size, agent, preset), group in frame.groupby(keys, dropna=False, sort=False):
+    keys = ["problem", "variant", "method", "preset"]
+    frame = episodes.assign(variant=episodes["variant"].astype("Int64"))
+    for (problem, variant, method, preset), group in frame.groupby(keys, dropna=False, sort=False):
         table = group.pivot(index="seed", columns="episode", values="return").sort_index()
-        cells.append(
-            Cell(
-                env,
-                None if pd.isna(size) else int(size),
-                agent,
-                preset,
-                table.index.to_numpy(),
-                table.to_numpy(dtype=np.float64),
-            )
-        )
-    order = {agent: i for i, agent in enumerate(AGENT_ORDER)}
-    return sorted(cells, key=lambda c: (c.preset, c.env, c.maze_size or 0, order[c.agent]))
-
-
-def find(cells: list[Cell], env: str, agent: str, preset: str, size: int | None = None):
+        seeds, returns = table.index.to_numpy(), table.to_numpy(dtype=np.float64)
+        cells.append(Cell(problem, as_variant(variant), method, preset, seeds, returns))
+    cells.sort(key=_sort_key)
     for cell in cells:
-        if (cell.env, cell.agent, cell.preset, cell.maze_size) == (env, agent, preset, size):
+        method_colour(cell.method)
+    return cells
+
+
+def select(cells: list[Cell], problem: str, preset: str) -> list[Cell]:
+    return [c for c in cells if c.problem == problem and c.preset == preset]
+
+
+def variants_of(cells: list[Cell]) -> list[int | None]:
+    """The variants the cells cover, in order."""
+    return sorted({c.variant for c in cells}, key=variant_order)
+
+
+def find(
+    cells: list[Cell], problem: str, method: str, preset: str, variant: int | None = None
+) -> Cell | None:
+    for cell in cells:
+        if (cell.problem, cell.method, cell.preset, cell.variant) == (
+            problem,
+            method,
+            preset,
+            variant,
+        ):
             return cell
     return None

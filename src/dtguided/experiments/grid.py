@@ -97,7 +97,13 @@ def jobs(spec: GridSpec) -> Iterator[Job]:
                 supported = tuple(v for v in variants if method in spec.methods_on(problem, v))
                 if supported:
                     yield Job(
-                        name, method, preset, variants, supported, spec.seeds, spec.episodes,
+                        name,
+                        method,
+                        preset,
+                        variants,
+                        supported,
+                        spec.seeds,
+                        spec.episodes,
                         plugins,
                     )
 
@@ -178,4 +184,3 @@ def scale_spec(
         methods=tuple(methods) if methods else None,
         presets=tuple(presets),
     )
-

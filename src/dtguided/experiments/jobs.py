@@ -55,9 +55,7 @@ def setting(job: Job) -> tuple[Problem, Env, Method]:
 def cell_key(job: Job, variant: int | None, method: Method | None = None) -> CellKey:
     method = method or setting(job)[2]
     config = json.dumps(method.describe(), sort_keys=True)
-    return CellKey(
-        job.problem, variant, job.method, job.preset, job.seeds, job.episodes, config
-    )
+    return CellKey(job.problem, variant, job.method, job.preset, job.seeds, job.episodes, config)
 
 
 def expected_cost(job: Job) -> float:
@@ -71,12 +69,9 @@ def expected_cost(job: Job) -> float:
 
 
 def job_runs(job: Job) -> Runs:
-    """One run per (pending variant, seed), variant-major."""
+    """One run per (pending variant, seed), variant-major, in the env of all its variants."""
     problem, env, method = setting(job)
-    variants = tuple(v for v in job.pending for _ in job.seeds)
-    seeds = tuple(s for _ in job.pending for s in job.seeds)
-    params = tuple(problem.params(env, v, s) for v, s in zip(variants, seeds, strict=True))
-    return Runs(env, method, seeds, params, job.episodes, problem, variants)
+    return problem.runs(method, job.seeds, job.episodes, job.pending, env)
 
 
 def execute(job: Job, progress: Callable[[str, int, int], None] | None = None) -> list[CellData]:

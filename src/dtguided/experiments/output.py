@@ -18,7 +18,13 @@ import dtguided
 from dtguided.algos.train import TrainResult
 
 EPISODE_COLUMNS = (
-    "seed", "episode", "return", "length", "guidance_weight", "end_step", "wall_time"
+    "seed",
+    "episode",
+    "return",
+    "length",
+    "guidance_weight",
+    "end_step",
+    "wall_time",
 )
 
 
@@ -86,8 +92,10 @@ def write_run(path: Path, seeds: Sequence[int], result: TrainResult, meta: dict[
         "env_steps": result.env_steps.tolist(),
         "pretrain_steps": result.pretrain_steps.tolist(),
         "pretrain_seconds": result.pretrain_seconds,
-        **{name: [None if np.isnan(v) else float(v) for v in values]
-           for name, values in result.notes.items()},
+        **{
+            name: [None if np.isnan(v) else float(v) for v in values]
+            for name, values in result.notes.items()
+        },
         "compile_seconds": result.compile_seconds,
         "train_seconds": result.train_seconds,
         "versions": versions(),

@@ -32,9 +32,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import RolloutBufferSamples
 
+from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import GuidanceSchedule, linear
-from dtguided.guidance.utilities import Utility, _keep_belief
+from dtguided.guidance.utilities import Utility
 
 BatchUtility = Callable[[np.ndarray], Any]
 
@@ -47,7 +48,7 @@ class batched:
     """
 
     def __init__(self, utility: Utility, env_params: Any = None):
-        if utility.update is not _keep_belief:
+        if utility.learns:
             raise ValueError(
                 f"utility {utility.name!r} learns a belief; the SB3 integration takes "
                 "utilities without a learned belief only"
@@ -99,7 +100,7 @@ class Guide:
             return np.zeros_like(u)
         if self._log_prob is None:
             self._log_prob = jax.jit(self.prior.log_prob)
-        return (w * np.asarray(self._log_prob(u))).astype(np.float32)
+        return guidance_term(np.float32(w), np.asarray(self._log_prob(u))).astype(np.float32)
 
 
 class DTGuidedPolicy(ActorCriticPolicy):
@@ -146,7 +147,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
         )
 
     def _distribution(self, latent_pi: th.Tensor, guidance: th.Tensor):
-        logits = self.action_net(latent_pi) + guidance
+        logits = fuse(self.action_net(latent_pi), guidance)
         return self.action_dist.proba_distribution(action_logits=logits)
 
     def forward(self, obs: th.Tensor, deterministic: bool = False):

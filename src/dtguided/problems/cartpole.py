@@ -60,7 +60,9 @@ def _cache_dir() -> Path:
 def _load(path: Path, template: Params) -> Params:
     leaves, treedef = jax.tree.flatten(template)
     with np.load(path) as stored:
-        return jax.tree.unflatten(treedef, [jnp.asarray(stored[f"a{i}"]) for i in range(len(leaves))])
+        return jax.tree.unflatten(
+            treedef, [jnp.asarray(stored[f"a{i}"]) for i in range(len(leaves))]
+        )
 
 
 def _save(path: Path, params: Params) -> None:

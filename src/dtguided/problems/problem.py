@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from dtguided.algos.method import Method, Runs
 from dtguided.envs.base import Env
 from dtguided.guidance.knowledge import Knowledge
 
@@ -80,6 +81,23 @@ class Problem:
                 raise ValueError(f"problem {self.name!r} has no variants, got {variant}")
             return None
         return self.variants.check(self.variants.default if variant is None else variant)
+
+    def runs(
+        self,
+        method: Method,
+        seeds: Sequence[int],
+        episodes: int,
+        variants: Sequence[int | None] = (None,),
+        env: Env | None = None,
+    ) -> Runs:
+        """One run of ``method`` per (variant, seed), variant-major, in one env shared by the
+        variants (``env``, or the problem's env for ``variants``)."""
+        variants = tuple(self.check_variant(v) for v in variants)
+        env = env or self.env(variants)
+        per_run = tuple(v for v in variants for _ in seeds)
+        all_seeds = tuple(s for _ in variants for s in seeds)
+        params = tuple(self.params(env, v, s) for v, s in zip(per_run, all_seeds, strict=True))
+        return Runs(env, method, all_seeds, params, episodes, self, per_run)
 
     def cell_name(self, variant: int | None) -> str:
         """A cell's short name: ``cartpole``, ``maze5``."""

@@ -103,9 +103,7 @@ class ILPPO(PPO):
         expert = runs.problem.expert(runs.env, self.ppo)
         if self.imitation == "expert-rollouts":
             acting = ExpertActs(self.ppo, utility=expert.utility)
-            warm = train_from(
-                Runs(runs.env, acting, runs.seeds, runs.env_params, DEMO_EPISODES)
-            )
+            warm = train_from(Runs(runs.env, acting, runs.seeds, runs.env_params, DEMO_EPISODES))
             return WarmStart(warm.learners, warm.env_steps, time.perf_counter() - start)
         learners, agree, demo_steps = clone(runs, expert, self.ppo)
         notes = {"agreement": agree}

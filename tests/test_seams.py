@@ -1,0 +1,269 @@
+"""The seams: problems and methods registered once, open to the user's own, no import rings,
+and old stores migrated rather than misread."""
+
+from __future__ import annotations
+
+import ast
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pytest
+
+from dtguided.algos import method_names, register_method
+from dtguided.algos.methods.ppo import PPO
+from dtguided.experiments.store import CellData, CellKey, Store, StoreError
+from dtguided.problems import problem_names
+
+ROOT = Path(__file__).parent.parent
+PACKAGE = ROOT / "src" / "dtguided"
+CORRIDOR = ROOT / "examples" / "corridor.py"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Every module of the package and the package modules it imports (anywhere in it,
+    inside functions and ``TYPE_CHECKING`` blocks included)."""
+    modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for name, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                targets = [
+                    f"{node.module}.{a.name}"
+                    if f"{node.module}.{a.name}" in modules
+                    else node.module
+                    for a in node.names
+                ]
+            graph[name] |= {t for t in targets if t in modules and t != name}
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A ring of imports (depth-first search), or None."""
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for target in sorted(graph[node]):
+            if state.get(target) == 1:
+                return [*path[path.index(target) :], target]
+            if target not in state and (ring := visit(target)):
+                return ring
+        state[node] = 2
+        path.pop()
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (ring := visit(node)):
+            return ring
+    return None
+
+
+def test_the_cycle_finder_finds_a_ring():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
+
+
+def test_no_two_modules_import_each_other():
+    graph = import_graph()
+    assert len(graph) > 30 and "dtguided.experiments.grid" in graph
+    assert find_cycle(graph) is None, find_cycle(graph)
+
+
+def test_registries_hold_the_paper_problems_and_methods_in_legend_order():
+    assert method_names()[:6] == ("dt", "ppo", "tl-ppo", "se-ppo", "il-ppo", "dt-ppo")
+    assert problem_names()[:2] == ("cartpole", "maze")
+
+
+def test_a_second_method_of_the_same_name_is_refused():
+    class Impostor(PPO):
+        name = "ppo"
+        label = "not PPO"
+
+    with pytest.raises(ValueError, match="a method named 'ppo' is already registered"):
+        register_method(Impostor)
+
+    class Nameless(PPO):
+        name = None
+
+    with pytest.raises(ValueError, match="needs a class attribute 'name'"):
+        register_method(Nameless)
+
+
+def _dtguided(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "dtguided.cli", "--plugin", str(CORRIDOR), *args],
+        capture_output=True,
+        text=True,
+        check=check,
+        cwd=ROOT,
+    )
+
+
+def test_a_plugin_problem_and_method_are_listed():
+    listing = _dtguided("list").stdout
+    assert "corridor     Corridor  length 3..200 (--corridor-length" in listing
+    assert "uniform      Uniform random" in listing
+
+
+@pytest.mark.slow
+def test_a_plugin_problem_trains_from_the_command_line(tmp_path):
+    """The argmax DT agent walks straight to the exit: n - 1 steps, return 1 - (n - 2)/cap."""
+    length = 8
+    _dtguided(
+        "train",
+        "--env",
+        "corridor",
+        "--corridor-length",
+        str(length),
+        "--agent",
+        "dt",
+        "--dt-action",
+        "argmax",
+        "--seeds",
+        "2",
+        "--episodes",
+        "3",
+        "--out",
+        str(tmp_path),
+    )
+    rows = list(csv.DictReader((tmp_path / "episodes.csv").open()))
+    assert len(rows) == 6
+    cap = 4 * length
+    for row in rows:
+        assert int(row["length"]) == length - 1
+        assert float(row["return"]) == pytest.approx(1 - (length - 2) / cap, rel=1e-5)
+
+
+def test_methods_refuse_problems_they_cannot_use():
+    result = _dtguided("train", "--env", "corridor", "--agent", "il-ppo", check=False)
+    assert result.returncode == 2
+    assert "il-ppo needs an expert; problem 'corridor' has none" in result.stderr
+    result = _dtguided("train", "--env", "corridor", "--agent", "tl-ppo", check=False)
+    assert result.returncode == 2
+    assert "tl-ppo has no smaller variant to pretrain on for corridor 10" in result.stderr
+
+
+@pytest.mark.slow
+def test_a_plugin_problem_and_method_run_in_the_grid_and_the_report(tmp_path):
+    """Worker processes load the plugin too: the process executor gives the local numbers."""
+    grid = ["--problems", "corridor", "--variants", "corridor=6,9", "--agents", "uniform,dt"]
+    grid += ["--seeds", "2", "--episodes", "6"]
+    local = _dtguided("reproduce", *grid, "--out", str(tmp_path / "local"))
+    assert local.stdout.count("stored: ") == 4
+    pooled = _dtguided(
+        "reproduce",
+        *grid,
+        "--executor",
+        "process",
+        "--workers",
+        "2",
+        "--out",
+        str(tmp_path / "pooled"),
+    )
+    assert pooled.stdout.count("stored: ") == 4
+    frames = []
+    for name in ("local", "pooled"):
+        with Store(tmp_path / name, read_only=True) as store:
+            frames.append(store.episodes().drop(columns="wall_time"))
+    assert set(frames[0]["problem"]) == {"corridor"}
+    assert set(frames[0]["variant"]) == {6, 9}
+    assert set(frames[0]["method"]) == {"uniform", "dt"}
+    assert frames[0].equals(frames[1])
+    uniform = frames[0][frames[0]["method"] == "uniform"]
+    assert (uniform["length"] >= uniform["variant"] - 1).all()  # no walk is shorter than n - 1
+    report = (tmp_path / "local" / "report.md").read_text()
+    assert "Corridor" in report and "Uniform random" in report
+
+
+_VERSION_1 = """
+CREATE TABLE meta (key VARCHAR PRIMARY KEY, value VARCHAR);
+INSERT INTO meta VALUES ('schema_version', '1');
+CREATE TABLE cells (
+    cell_hash VARCHAR PRIMARY KEY, env VARCHAR, maze_size INTEGER, agent VARCHAR,
+    preset VARCHAR, seeds INTEGER, episodes INTEGER, config VARCHAR, versions VARCHAR,
+    wall_seconds DOUBLE, compile_seconds DOUBLE, pretrain_seconds DOUBLE, env_steps BIGINT,
+    created_at TIMESTAMP DEFAULT current_timestamp
+);
+CREATE TABLE runs (
+    run_id VARCHAR PRIMARY KEY, cell_hash VARCHAR, env VARCHAR, maze_size INTEGER,
+    agent VARCHAR, preset VARCHAR, seed INTEGER, env_steps BIGINT, pretrain_steps BIGINT,
+    wall_seconds DOUBLE
+);
+CREATE TABLE episodes (
+    run_id VARCHAR, episode INTEGER, "return" DOUBLE, length INTEGER, weight DOUBLE,
+    end_step BIGINT, wall_time DOUBLE
+);
+INSERT INTO cells VALUES ('c1', 'maze', 5, 'dt-ppo', 'paper', 1, 2, '{}', '{}', 1.0, 0.5,
+    0.0, 30, current_timestamp);
+INSERT INTO runs VALUES ('c1-7', 'c1', 'maze', 5, 'dt-ppo', 'paper', 7, 30, 0, 1.0);
+INSERT INTO episodes VALUES ('c1-7', 0, 0.25, 20, 0.998, 20, 0.1),
+    ('c1-7', 1, 0.5, 10, 0.997, 30, 0.2);
+"""
+
+
+def test_a_version_1_store_is_refused_read_only_and_migrated_by_command(tmp_path):
+    con = duckdb.connect(str(tmp_path / "results.duckdb"))
+    con.execute(_VERSION_1)
+    con.close()
+    with pytest.raises(StoreError, match=r"schema version 1 .* run 'dtguided migrate"):
+        Store(tmp_path, read_only=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "dtguided.cli", "migrate", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "from schema version 1" in result.stdout
+    with Store(tmp_path, read_only=True) as store:
+        episodes = store.episodes()
+    assert episodes[["problem", "variant", "method", "seed"]].drop_duplicates().values.tolist() == [
+        ["maze", 5, "dt-ppo", 7]
+    ]
+    np.testing.assert_array_equal(episodes["return"], [0.25, 0.5])
+    np.testing.assert_array_equal(episodes["guidance_weight"], [0.998, 0.997])
+    again = subprocess.run(
+        [sys.executable, "-m", "dtguided.cli", "migrate", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "nothing to do" in again.stdout
+
+
+def test_run_notes_are_stored_per_run(tmp_path):
+    key = CellKey("cartpole", None, "il-ppo", "paper", (3, 4), 1, "{}")
+    one = np.ones((2, 1))
+    data = CellData(
+        key,
+        one,
+        one.astype(int),
+        one,
+        one.astype(int),
+        one,
+        np.array([5, 6]),
+        np.zeros(2),
+        1.0,
+        0.0,
+        0.0,
+        {},
+        notes={"agreement": np.array([0.97, np.nan])},
+    )
+    with Store(tmp_path) as store:
+        store.write_cell(data)
+        runs = store.runs()
+    assert runs["notes"].tolist() == ['{"agreement": 0.97}', '{"agreement": null}']
+    assert runs["variant"].isna().all() and runs["seed"].tolist() == [3, 4]
