@@ -41,6 +41,7 @@ from dtguided.analysis.results import (
     return_range,
     select,
     variant_axis,
+    variant_order,
     variants_of,
 )
 from dtguided.analysis.statistics import Estimate, bootstrap_mean, paired_relative_gain
@@ -115,7 +116,7 @@ def _curve_table(cells: list[Cell], problem: str) -> Table | None:
     """Fig. 2's read-off points: our mean return over ``[e, e + WINDOW)`` beside the paper's
     return at episode e."""
     paper = paper_values.PAPER_CURVES.get(problem)
-    episodes = cells[0].returns.shape[1]
+    episodes = min(c.returns.shape[1] for c in cells)
     points = [e for e in paper_values.CURVE_EPISODES if e < episodes]
     if paper is None or not points:
         return None
@@ -216,7 +217,8 @@ def _claims_header() -> list[str]:
 
 
 def _large(cell: Cell) -> bool:
-    """Whether the "after convergence in large mazes" claim is about this cell."""
+    """Whether the "after convergence in large mazes" claim is about this cell (one of
+    ``paper_values.CONVERGED_CLAIM``'s problem, of at least its variant)."""
     problem, smallest = paper_values.CONVERGED_CLAIM
     return cell.problem == problem and cell.variant is not None and cell.variant >= smallest
 
@@ -331,8 +333,8 @@ def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
     section = Section(f"Aggregate statistics with rliable ({preset})")
     section.text.append(
         "Score of a run: its mean return over all training episodes, normalised to [0, 1] by "
-        "the problem's worst and best possible returns. Tasks: the problem's variants (cart "
-        "pole alone, or every maze size). IQM and probability of improvement with 95% "
+        "the problem's worst and best possible returns. Tasks: a problem's variants (every "
+        "maze size; cart pole is one task). IQM and probability of improvement with 95% "
         f"stratified-bootstrap CIs ({RLIABLE_REPS} resamples)."
     )
     for problem in _problems(cells):
@@ -363,7 +365,7 @@ def _cost_order(row) -> tuple:
     return (
         preset_order(row.preset),
         problem_order(row.problem),
-        -1 if as_variant(row.variant) is None else as_variant(row.variant),
+        variant_order(as_variant(row.variant)),
         method_order(row.method),
     )
 
@@ -396,10 +398,12 @@ def _cost_section(cell_table: pd.DataFrame) -> Section:
 
 
 def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[str]) -> Section:
-    problems = [
-        f"{problem_label(p)} ({', '.join(c.name for c in _unique_variants(cells, p))})"
-        for p in _problems(cells)
-    ]
+    problems = []
+    for problem in _problems(cells):
+        variants = variants_of([c for c in cells if c.problem == problem])
+        problems.append(
+            f"{problem_label(problem)} ({', '.join(cell_name(problem, v) for v in variants)})"
+        )
     treated, base = (method_label(m) for m in (paper_values.TREATMENT, paper_values.BASELINE))
     return Section(
         "Setup",
@@ -415,12 +419,6 @@ def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[st
             "by seed between methods.",
         ],
     )
-
-
-def _unique_variants(cells: list[Cell], problem: str) -> list[Cell]:
-    """One cell per variant of the problem (for its cells' names), in order."""
-    by_variant = {c.variant: c for c in cells if c.problem == problem}
-    return [by_variant[v] for v in variants_of(list(by_variant.values()))]
 
 
 def build(store: Store, folder: Path) -> list[Section]:

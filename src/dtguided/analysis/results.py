@@ -8,6 +8,7 @@ range) so that the report never fails on them.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,6 @@ FALLBACK_COLOURS = (
     "navy",
     "lime",
 )
-_FALLBACKS: dict[str, str] = {}
 
 
 def _method(name: str) -> type[Method] | None:
@@ -47,14 +47,12 @@ def method_label(name: str) -> str:
 
 
 def method_colour(name: str) -> str:
-    """The method's registered colour; else the next unused one of the fallback cycle, the same
-    for that name for the rest of the process (so every figure of a report agrees)."""
+    """The method's registered colour; else one of the fallback colours chosen by a checksum of
+    its name, so a name keeps its colour across figures, reports and processes."""
     method = _method(name)
     if method is not None:
         return method.colour
-    if name not in _FALLBACKS:
-        _FALLBACKS[name] = FALLBACK_COLOURS[len(_FALLBACKS) % len(FALLBACK_COLOURS)]
-    return _FALLBACKS[name]
+    return FALLBACK_COLOURS[zlib.crc32(name.encode()) % len(FALLBACK_COLOURS)]
 
 
 def method_hatch(name: str) -> str:
