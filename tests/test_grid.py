@@ -17,7 +17,8 @@ from rliable import library as rly
 from rliable import metrics
 
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.experiments.grid import GridSpec, expected_cost, plan, run_grid
+from dtguided.experiments.grid import GridSpec, jobs, plan, run_grid
+from dtguided.experiments.jobs import expected_cost
 from dtguided.experiments.store import Store, StoreError
 
 TINY = ["--seeds", "2", "--episodes", "20", "--sizes", "3,4", "--agents", "dt,ppo,dt-ppo"]
@@ -46,25 +47,41 @@ def tiny_grid(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_tiny_grid_writes_store_figures_and_report(tiny_grid):
     episodes = _stored(tiny_grid)
-    # cart pole and mazes 3, 4 for three agents, 2 seeds, 20 episodes each.
+    # cart pole and mazes 3, 4 for three methods, 2 seeds, 20 episodes each.
     assert len(episodes) == 3 * 3 * 2 * 20
-    assert set(episodes["agent"]) == {"dt", "ppo", "dt-ppo"}
+    assert set(episodes["method"]) == {"dt", "ppo", "dt-ppo"}
     for name in (
-        "fig2-cartpole-paper",
-        "fig3-maze-curves-paper",
-        "fig4-maze-reward-by-size-paper",
-        "fig5-maze-time-per-step-paper",
+        "curves-cartpole-paper",
+        "curves-maze-paper",
+        "mean-by-variant-maze-paper",
+        "time-per-step-maze-paper",
     ):
         for suffix in (".png", ".pdf"):
             assert (tiny_grid / f"{name}{suffix}").stat().st_size > 1000
     report = (tiny_grid / "report.md").read_text()
-    for heading in ("Cart pole, Fig. 2", "Maze, Fig. 3-5", "headline claims", "rliable", "Cost"):
+    for heading in ("Cart pole, Fig. 2", "Maze, Figs. 3-5", "headline claims", "rliable", "Cost"):
         assert heading in report
     assert "data:image/png;base64," in (tiny_grid / "report.html").read_text()
 
 
+@pytest.mark.slow
+def test_report_numbers_are_the_stores(tiny_grid):
+    """The report's mean returns over training, recomputed from the stored episodes."""
+    episodes = _stored(tiny_grid)
+    report = (tiny_grid / "report.md").read_text()
+    for (problem, variant, method), cell in episodes.groupby(
+        ["problem", "variant", "method"], dropna=False
+    ):
+        per_run = cell.groupby("seed")["return"].mean().to_numpy()
+        estimate = bootstrap_mean(per_run)
+        text = f"{estimate.mean:.2f} [{estimate.low:.2f}, {estimate.high:.2f}]"
+        assert text in report, (problem, variant, method, text)
+
+
+@pytest.mark.slow
 def test_report_is_the_same_each_time(tiny_grid, tmp_path):
     """rliable's bootstrap draws from NumPy's global generator; the report seeds it."""
     from dtguided.analysis.report import write_report
@@ -78,6 +95,7 @@ def test_report_is_the_same_each_time(tiny_grid, tmp_path):
     assert (tmp_path / "copy" / "report.md").read_text() == before
 
 
+@pytest.mark.slow
 def test_rerun_skips_finished_cells(tiny_grid):
     before = _stored(tiny_grid)
     result = _reproduce(tiny_grid)
@@ -106,6 +124,7 @@ def _run_and_kill_after(out: Path, cells: int) -> None:
     assert process.returncode == -signal.SIGKILL
 
 
+@pytest.mark.slow
 def test_resume_after_sigkills_gives_the_uninterrupted_rows(tiny_grid, tmp_path):
     out = tmp_path / "killed"
     total = 3 * 3 * 2 * 20
@@ -119,12 +138,14 @@ def test_resume_after_sigkills_gives_the_uninterrupted_rows(tiny_grid, tmp_path)
     pd.testing.assert_frame_equal(_stored(out), _stored(tiny_grid))
 
 
+@pytest.mark.slow
 def test_process_executor_gives_the_local_numbers(tiny_grid, tmp_path):
     result = _reproduce(tmp_path, "--executor", "process", "--workers", "2")
     assert result.returncode == 0, result.stderr
     pd.testing.assert_frame_equal(_stored(tmp_path), _stored(tiny_grid))
 
 
+@pytest.mark.slow
 def test_export_csv_and_parquet(tiny_grid, tmp_path):
     for fmt in ("csv", "parquet"):
         result = subprocess.run(
@@ -147,9 +168,10 @@ def test_export_csv_and_parquet(tiny_grid, tmp_path):
     csv = pd.read_csv(tmp_path / "csv" / "episodes.csv")
     parquet = duckdb.sql(f"SELECT * FROM '{tmp_path / 'parquet' / 'episodes.parquet'}'").df()
     assert len(csv) == len(parquet) == 360
-    assert {"env", "maze_size", "agent", "preset", "seed", "episode", "return"} <= set(csv)
+    assert {"problem", "variant", "method", "preset", "seed", "episode", "return"} <= set(csv)
 
 
+@pytest.mark.slow
 def test_store_refuses_a_second_writer(tiny_grid):
     holder = subprocess.Popen(
         [
@@ -191,10 +213,25 @@ def test_store_refuses_corrupt_and_newer_files(tmp_path):
 def test_grid_spec_rejects_bad_values():
     with pytest.raises(ValueError, match="unknown preset"):
         GridSpec(presets=("nope",))
-    with pytest.raises(ValueError, match="unknown agent"):
-        GridSpec(agents=("a2c",))
-    with pytest.raises(ValueError, match=r"sizes must be in 3\.\.16"):
-        GridSpec(sizes=(2,))
+    with pytest.raises(ValueError, match="unknown method 'a2c'"):
+        GridSpec(methods=("a2c",))
+    with pytest.raises(ValueError, match=r"size must be in 2\.\.64, got 1"):
+        GridSpec(problems={"maze": (1,)})
+    with pytest.raises(ValueError, match="unknown problem 'pong'"):
+        GridSpec(problems={"pong": (None,)})
+    with pytest.raises(ValueError, match="has no variants"):
+        GridSpec(problems={"cartpole": (3,)})
+
+
+def test_grid_runs_each_method_where_it_can():
+    """TL PPO needs a smaller maze to pretrain on; the paper runs IL PPO on cart pole only."""
+    spec = GridSpec(problems={"cartpole": (None,), "maze": (2, 3)})
+    cells = {(job.problem, job.method): job.pending for job in jobs(spec)}
+    assert cells[("maze", "tl-ppo")] == (3,) and cells[("maze", "ppo")] == (2, 3)
+    assert ("maze", "il-ppo") not in cells and ("cartpole", "tl-ppo") not in cells
+    assert len(cells) == 10
+    every = GridSpec(problems={"maze": (3,)}, methods=("il-ppo", "tl-ppo", "dt"))
+    assert {job.method for job in jobs(every)} == {"il-ppo", "tl-ppo", "dt"}
 
 
 def test_statistics_match_rliable_on_fixed_data():
@@ -214,8 +251,11 @@ def test_statistics_match_rliable_on_fixed_data():
     assert iqm == pytest.approx(middle)
 
 
+@pytest.mark.slow
 def test_run_grid_in_python_resumes(tmp_path):
-    spec = GridSpec(seeds=(0,), episodes=3, sizes=(3,), agents=("dt",), cartpole=True)
+    spec = GridSpec(
+        seeds=(0,), episodes=3, problems={"cartpole": (None,), "maze": (3,)}, methods=("dt",)
+    )
     seen = []
     with Store(tmp_path) as store:
         run_grid(spec, store, on_cell=lambda key, ran: seen.append(ran))
@@ -226,12 +266,12 @@ def test_run_grid_in_python_resumes(tmp_path):
 def test_plan_starts_the_longest_jobs_first(tmp_path):
     """Longest first: SE PPO on the mazes (20 epochs, the largest caps) before everything."""
     with Store(tmp_path) as store:
-        tasks, done = plan(GridSpec(), store)
+        todo, done = plan(GridSpec(), store)
     assert done == []
-    names = [task.name for task in tasks]
+    names = [job.name for job in todo]
     assert names[0] == "se-ppo on maze (paper)"
     maze_learners = {f"{a} on maze (paper)" for a in ("ppo", "tl-ppo", "dt-ppo")}
     assert set(names[1:4]) == maze_learners
     assert names[-1] == "dt on cartpole (paper)"
-    costs = {task.name: expected_cost(task) for task in tasks}
+    costs = {job.name: expected_cost(job) for job in todo}
     assert costs["se-ppo on maze (paper)"] == 2 * costs["ppo on maze (paper)"]
