@@ -468,12 +468,12 @@ def _print_summary(name: str, result, episodes: int) -> None:
 
 
 def _grid_spec(args: argparse.Namespace):
-    from dtguided.experiments.grid import scale_spec
+    from dtguided.experiments.grid import PAPER_PROBLEMS, scale_spec
 
     variants = dict(args.variants or [])
     if args.sizes is not None:
         variants["maze"] = args.sizes
-    problems = args.problems or tuple(dict.fromkeys(("cartpole", "maze", *variants)))
+    problems = args.problems or tuple(dict.fromkeys((*PAPER_PROBLEMS, *variants)))
     presets = PRESETS if args.preset == "both" else (args.preset,)
     return scale_spec(
         args.scale, args.seeds, args.episodes, problems, variants, args.agents, presets
@@ -547,7 +547,9 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     if store.migrated_from is not None:
         print(f"migrated {store.file} from schema version {store.migrated_from}", file=sys.stderr)
     total = count_cells(spec)
-    shown = ", ".join(f"{name} {list(v)}" for name, v in spec.problems.items())
+    shown = ", ".join(
+        name if v == (None,) else f"{name} {list(v)}" for name, v in spec.problems.items()
+    )
     print(
         f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, {shown}, "
         f"presets {list(spec.presets)} -> {args.out}",
