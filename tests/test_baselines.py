@@ -1,13 +1,16 @@
-"""The comparison agents: FPER by hand, TL's transfer, behaviour cloning, and the presets."""
+"""The comparison methods: FPER by hand, TL's transfer, behaviour cloning, and the presets."""
 
 from __future__ import annotations
+
+from dataclasses import fields, replace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import paper_runs
 
-from dtguided.algos import AgentConfig
+from dtguided.algos import ILPPO, PPOConfig, configure, train
 from dtguided.algos.fper import (
     INITIAL_PRIORITY,
     FPERConfig,
@@ -16,18 +19,16 @@ from dtguided.algos.fper import (
     probabilities,
     reprioritise,
 )
-from dtguided.algos.imitation import train_imitation
+from dtguided.algos.imitation import DEMO_EPISODES
 from dtguided.algos.networks import critic_value
 from dtguided.algos.ppo import rollout_batch
-from dtguided.algos.train import env_step, init_run, train
-from dtguided.algos.transfer import train_transfer
+from dtguided.algos.presets import PRESETS
+from dtguided.algos.train import env_step, init_runs, stack_runs, train_from
 from dtguided.analysis.statistics import phase_means
-from dtguided.envs import Maze
-from dtguided.experiments.presets import PRESETS, make_agent
-from dtguided.experiments.problems import make_problem
-from dtguided.guidance import Prior
+from dtguided.guidance import Prior, Utility
+from dtguided.problems import get_problem
 
-SEEDS = list(range(8))
+SEEDS = range(8)
 
 
 def test_fper_priorities_counts_and_weights_by_hand():
@@ -68,97 +69,90 @@ def test_original_code_fper_uses_a_decaying_eps():
     assert float(replay.priorities[0]) == pytest.approx(2.0 * 0.9 + 0.5, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_se_ppo_trains_with_prioritized_replay():
-    problem = make_problem("cartpole")
-    agent = make_agent("se-ppo", problem)
-    assert agent.ppo.n_epochs == 20
-    result = train(problem.env, agent, [0, 1, 2, 3], problem.params_for([0, 1, 2, 3]), 300)
-    _, last = phase_means(result.returns)
+    runs = paper_runs("cartpole", "se-ppo", [0, 1, 2, 3], 300)
+    assert runs.method.ppo.n_epochs == 20
+    _, last = phase_means(train(runs).returns)
     # Random play scores about 22; SE PPO's curve (paper Fig. 2) is near 75 by episode 200.
     assert last.mean() >= 80, last
 
 
+@pytest.mark.slow
 def test_tl_ppo_pretrains_on_3x3_and_continues_from_those_weights():
-    env = Maze(6)
-    agent = make_agent("tl-ppo", make_problem("maze", 6))
-    transfer = train_transfer(env, agent, SEEDS, [env.params(6, s) for s in SEEDS], 3)
-    reached = transfer.pretrain.returns[:, -20:] > 0
+    runs = paper_runs("maze", "tl-ppo", SEEDS, 3, variant=6)
+    assert runs.method.pretrain_episodes == 100
+    transfer = train(runs)
+    # The pretraining by hand: 100 episodes on each seed's 3x3 maze, in the target's env.
+    source = tuple(runs.env.params(3, seed) for seed in SEEDS)
+    pretrain = train_from(replace(runs, env_params=source, episodes=100))
+    reached = pretrain.returns[:, -20:] > 0
     assert reached.mean() > 0.5, reached.mean()
+    np.testing.assert_array_equal(transfer.pretrain_steps, pretrain.env_steps)
     # Re-running the target phase from the pretrained learners alone gives the same numbers.
-    again = train(
-        env, agent, SEEDS, [env.params(6, s) for s in SEEDS], 3, initial=transfer.pretrain.learners
-    )
-    np.testing.assert_array_equal(again.returns, transfer.target.returns)
-    fresh = train(env, agent, SEEDS, [env.params(6, s) for s in SEEDS], 3)
-    assert not np.array_equal(fresh.returns, transfer.target.returns)
+    again = train_from(runs, pretrain.learners)
+    np.testing.assert_array_equal(again.returns, transfer.returns)
+    fresh = train_from(runs)
+    assert not np.array_equal(fresh.returns, transfer.returns)
 
 
 @pytest.fixture(scope="module")
 def cartpole_imitation(tmp_path_factory):
-    import os
-
-    os.environ["DTGUIDED_CACHE"] = str(tmp_path_factory.mktemp("cache"))
-    problem = make_problem("cartpole")
-    agent = make_agent("il-ppo", problem)
-    return train_imitation(problem.env, agent, SEEDS, problem.params_for(SEEDS), 50)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DTGUIDED_CACHE", str(tmp_path_factory.mktemp("cache")))
+        return train(paper_runs("cartpole", "il-ppo", SEEDS, 50))
 
 
+@pytest.mark.slow
 def test_behaviour_cloning_agrees_with_the_expert(cartpole_imitation):
-    assert np.all(cartpole_imitation.agreement >= 0.95), cartpole_imitation.agreement
+    agreement = cartpole_imitation.notes["agreement"]
+    assert agreement.shape == (len(SEEDS),) and np.all(agreement >= 0.95), agreement
 
 
+@pytest.mark.slow
 def test_il_ppo_reports_its_warm_start_cost(cartpole_imitation):
-    from dtguided.algos.imitation import DEMO_EPISODES
-
     # Demonstrations are whole expert episodes (the expert balances to the cap of 100 steps).
-    assert np.all(cartpole_imitation.demo_steps == DEMO_EPISODES * 100)
+    assert np.all(cartpole_imitation.pretrain_steps == DEMO_EPISODES * 100)
     assert cartpole_imitation.pretrain_seconds > 0
 
 
+@pytest.mark.slow
 def test_il_ppo_beats_ppo_early_on_cartpole(cartpole_imitation):
-    problem = make_problem("cartpole")
-    ppo = train(problem.env, AgentConfig("ppo"), SEEDS, problem.params_for(SEEDS), 50)
-    il, _ = phase_means(cartpole_imitation.target.returns)
+    ppo = train(paper_runs("cartpole", "ppo", SEEDS, 50))
+    il, _ = phase_means(cartpole_imitation.returns)
     base, _ = phase_means(ppo.returns)
     assert il.mean() - base.mean() >= 20, (il.mean(), base.mean())
 
 
+@pytest.mark.slow
 def test_expert_rollouts_act_with_the_expert(shortest_paths):
-    from dataclasses import replace
-
-    from dtguided.algos.imitation import shortest_path_table, table_expert
-    from dtguided.algos.train import stack_runs
-
-    env = Maze(5)
-    params = [env.params(5, s) for s in (0, 1)]
-    agent = replace(
-        make_agent("il-ppo", make_problem("maze", 5), "original-code"), behaviour=table_expert
-    )
-    tables = stack_runs([jnp.asarray(shortest_path_table(p)) for p in params])
-    result = train(env, agent, [0, 1], params, 4, expert=tables)
-    for run, p in enumerate(params):
-        path = shortest_paths(np.asarray(p.openings))[(4, 4)]
-        assert list(result.lengths[run]) == [len(path)] * 4
+    method = ILPPO(imitation="expert-rollouts")
+    # Two seeds' mazes of sizes 3 and 5, in one 5x5-padded env.
+    runs = get_problem("maze").runs(method, (0, 1), 1, variants=(3, 5))
+    shortest = [
+        len(shortest_paths(np.asarray(p.openings))[(int(p.size) - 1, int(p.size) - 1)])
+        for p in runs.env_params
+    ]
+    warm = method.warm_start(runs)
+    # No episode is shorter than the shortest path, so these totals say that every one of the
+    # warm start's episodes followed it.
+    np.testing.assert_array_equal(warm.steps, DEMO_EPISODES * np.array(shortest))
 
 
-def _diff(a: AgentConfig, b: AgentConfig) -> set[str]:
-    def flat(agent):
-        return {
-            "utility": agent.utility.name if agent.utility else None,
-            "prior": agent.prior,
-            "schedule": agent.schedule,
-            "dt_action": agent.dt_action,
-            "imitation": agent.imitation,
-            **{f"ppo.{k}": v for k, v in vars(agent.ppo).items()},
-            **{f"fper.{k}": v for k, v in vars(agent.fper).items()},
-        }
-
-    fa, fb = flat(a), flat(b)
-    return {k for k in fa if fa[k] != fb[k]}
+def _knobs(method) -> dict:
+    """A method's fields, its PPO's and FPER's one by one, utilities by their names."""
+    knobs = {}
+    for field in fields(method):
+        value = getattr(method, field.name)
+        if isinstance(value, PPOConfig | FPERConfig):
+            knobs.update({f"{field.name}.{f.name}": getattr(value, f.name) for f in fields(value)})
+        else:
+            knobs[field.name] = value.name if isinstance(value, Utility) else value
+    return knobs
 
 
 @pytest.mark.parametrize(
-    ("env", "kind", "expected"),
+    ("problem", "method", "expected"),
     [
         ("cartpole", "ppo", {"ppo.bootstrap_truncation"}),
         ("cartpole", "dt-ppo", {"ppo.bootstrap_truncation", "schedule"}),
@@ -174,10 +168,14 @@ def _diff(a: AgentConfig, b: AgentConfig) -> set[str]:
         ),
     ],
 )
-def test_presets_change_exactly_their_knobs(env, kind, expected):
-    problem = make_problem(env, 5)
-    paper, original = make_agent(kind, problem, "paper"), make_agent(kind, problem, "original-code")
-    assert _diff(paper, original) == expected
+def test_presets_change_exactly_their_knobs(problem, method, expected):
+    registered = get_problem(problem)
+    paper = configure(method, registered, "paper")
+    original = configure(method, registered, "original-code")
+    assert type(paper) is type(original)
+    a, b = _knobs(paper), _knobs(original)
+    assert a.keys() == b.keys()
+    assert {knob for knob in a if a[knob] != b[knob]} == expected
     if "prior" in expected:
         assert original.prior == Prior("linear")
     if "utility" in expected:
@@ -186,21 +184,20 @@ def test_presets_change_exactly_their_knobs(env, kind, expected):
 
 def test_unknown_preset():
     with pytest.raises(ValueError, match="unknown preset 'sb3'"):
-        make_agent("ppo", make_problem("cartpole"), "sb3")
+        configure("ppo", get_problem("cartpole"), "sb3")
 
 
 def test_original_code_treats_truncation_as_termination():
-    problem = make_problem("cartpole")
-    params = problem.env.default_params()
     returns = {}
     for preset in PRESETS:
-        agent = make_agent("ppo", problem, preset)
-        state = init_run(0, problem.env, params, agent, 5)
+        runs = paper_runs("cartpole", "ppo", [0], 5, preset=preset)
+        (params,) = runs.env_params
+        state = jax.tree.map(lambda x: x[0], init_runs(runs, stack_runs(runs.env_params)))
         state = state._replace(env_state=state.env_state._replace(time=jnp.int32(99)))
-        next_state, transition = env_step(state, problem.env, params, agent)
+        next_state, transition = env_step(state, runs.env, params, runs.method)
         assert bool(transition.done) and bool(transition.truncated)
         rollout = jax.tree.map(lambda x: x[None], transition)
-        batch = rollout_batch(rollout, state.learner.params, next_state.obs, agent.ppo)
+        batch = rollout_batch(rollout, state.learner.params, next_state.obs, runs.method.ppo)
         returns[preset] = float(batch.returns[0])
         bootstrap = 0.99 * float(critic_value(state.learner.params, transition.next_obs))
     assert returns["original-code"] == pytest.approx(1.0)

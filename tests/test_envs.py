@@ -45,18 +45,12 @@ def test_cartpole_reset_is_uniform_in_bounds():
     assert np.all(np.abs(np.asarray(obs).mean(axis=0)) < 0.005)
 
 
-def _reachable(openings):
-    from conftest import bfs
-
-    return bfs(openings)
-
-
 @pytest.mark.parametrize("size", [2, 3, 5, 8, 12])
-def test_generated_mazes_are_perfect(size):
+def test_generated_mazes_are_perfect(size, shortest_paths):
     for seed in range(10):
         openings = generate_maze(size, seed)
         assert openings.sum() == 2 * (size * size - 1)  # each opening seen from both sides
-        assert len(_reachable(openings)) == size * size
+        assert len(shortest_paths(openings)) == size * size
         for y in range(size):
             for x in range(size):
                 for a, (dx, dy) in enumerate(MOVES):
@@ -116,3 +110,7 @@ def test_padding_does_not_change_the_maze(shortest_paths):
     assert (
         not np.asarray(padded.openings)[5:].any() and not np.asarray(padded.openings)[:, 5:].any()
     )
+    # The padding is walled off: from the start, the same 25 cells by the same shortest paths.
+    paths = shortest_paths(np.asarray(padded.openings))
+    assert paths == shortest_paths(np.asarray(small.openings))
+    assert set(paths) == {(x, y) for x in range(5) for y in range(5)}

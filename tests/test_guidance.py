@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -91,12 +92,11 @@ def test_learned_walls_start_unknown_and_are_learned_by_bumping():
 @pytest.mark.parametrize("padded_to", [None, 12])
 @pytest.mark.parametrize("size", range(3, 9))
 def test_shortest_path_utility_argmax_is_the_bfs_first_move(size, padded_to, shortest_paths):
-    exit_cell = (size - 1, size - 1)
+    exit_cell, utility = (size - 1, size - 1), shortest_path_utility()
     for seed in range(3):
         params = Maze(padded_to or size).params(size, seed)
         openings = np.asarray(params.openings)
-        utility = shortest_path_utility()
-        table = utility.init(params)
+        table = jax.jit(utility.init)(params)
         cells = [cell for cell in shortest_paths(openings) if cell != exit_cell]
         assert len(cells) == size * size - 1  # a perfect maze: every cell is reachable
         for x, y in cells:

@@ -6,13 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import paper_runs
 
-from dtguided.algos import AgentConfig, PPOConfig
+from dtguided.algos import PPOConfig
 from dtguided.algos.networks import actor_logits, init_actor_critic, orthogonal
 from dtguided.algos.ppo import Batch, gae, permutation, policy_logits, ppo_loss, stable_order
-from dtguided.algos.train import env_step, init_run
-from dtguided.envs import CartPole
-from dtguided.guidance import cartpole_utility
+from dtguided.algos.train import env_step, init_runs, stack_runs
 
 
 def _reference_gae(rewards, values, dones, last_value, gamma, lam):
@@ -75,10 +74,11 @@ def test_initial_policy_is_nearly_uniform():
 
 
 def _collect(kind: str, steps: int = 64):
-    env = CartPole()
-    agent = AgentConfig(kind, utility=cartpole_utility)
-    state = init_run(0, env, env.default_params(), agent, 10)
-    step = jax.jit(lambda s: env_step(s, env, env.default_params(), agent))
+    """``steps`` transitions of seed 0's run of ``kind`` on cart pole, from its fresh state."""
+    runs = paper_runs("cartpole", kind, [0], 10)
+    (params,) = runs.env_params
+    state = jax.tree.map(lambda x: x[0], init_runs(runs, stack_runs(runs.env_params)))
+    step = jax.jit(lambda s: env_step(s, runs.env, params, runs.method))
     transitions = []
     for _ in range(steps):
         state, transition = step(state)

@@ -1,4 +1,5 @@
-"""Property-based tests (hypothesis): environment and prior invariants over random inputs."""
+"""Property-based tests (hypothesis): environment, prior and fusion invariants over random
+inputs."""
 
 from __future__ import annotations
 
@@ -8,10 +9,12 @@ import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from dtguided.algos.networks import actor_logits, init_actor_critic
+from dtguided.algos import DTGuidedPPO
+from dtguided.algos.networks import init_actor_critic
 from dtguided.algos.ppo import policy_logits
 from dtguided.envs import CartPole, Maze
-from dtguided.guidance import Prior
+from dtguided.guidance import Prior, constant
+from dtguided.problems import cartpole_utility
 
 settings.register_profile("dtguided", max_examples=40, deadline=None)
 settings.load_profile("dtguided")
@@ -72,13 +75,55 @@ def test_low_temperature_approaches_argmax(u):
     assert p[int(np.argmax(np.asarray(u)))] > 0.99
 
 
-@given(
-    st.integers(0, 1000),
-    st.lists(st.floats(-1, 1), min_size=4, max_size=4),
-    utilities.filter(lambda u: u.shape[0] == 2),
-)
-def test_weight_zero_leaves_the_network_distribution(seed, obs, u):
-    params = init_actor_critic(seed, 4, 2)
-    obs = jnp.asarray(obs, jnp.float32)
-    guidance = 0.0 * Prior().log_prob(u)
-    np.testing.assert_array_equal(policy_logits(params, obs, guidance), actor_logits(params, obs))
+def _softmax64(x: np.ndarray) -> np.ndarray:
+    z = np.exp(x - x.max())
+    return z / z.sum()
+
+
+def _prior64(u: np.ndarray, temperature: float) -> np.ndarray:
+    """p_DT = softmax(U / T) in float64, floored at 1e-10 as log p_DT is (LOG_FLOOR)."""
+    return np.maximum(_softmax64(u / temperature), 1e-10)
+
+
+@st.composite
+def guided_decisions(draw):
+    """Network logits and utilities over 2..6 actions, a weight in [0, 1], a temperature."""
+    n = draw(st.integers(2, 6))
+    values = st.lists(st.floats(-10, 10), min_size=n, max_size=n).map(np.asarray)
+    return draw(values), draw(values), draw(st.floats(0.0, 1.0)), draw(st.floats(0.1, 5.0))
+
+
+def _network_with_logits(logits: np.ndarray):
+    """A network whose actor outputs ``logits`` on every observation (zero last weights)."""
+    params = init_actor_critic(0, 2, len(logits))
+    last = {"w": jnp.zeros_like(params["actor"][-1]["w"]), "b": jnp.asarray(logits, jnp.float32)}
+    return {**params, "actor": [*params["actor"][:-1], last]}
+
+
+def _fused(logits, u, w, temperature) -> np.ndarray:
+    """The distribution the engine's DT-guided PPO acts from at guidance weight ``w``."""
+    # The utility's values are handed to decide(); the utility itself is not called.
+    method = DTGuidedPPO(cartpole_utility, Prior("softmax", temperature), constant(w))
+    params, obs = _network_with_logits(logits), jnp.zeros(2)
+    decision = method.decide(params, obs, jnp.asarray(u, jnp.float32), 0, 0)
+    assert float(decision.weight) == np.float32(w)
+    # The update recomputes the same logits from the stored guidance term.
+    np.testing.assert_array_equal(policy_logits(params, obs, decision.guidance), decision.logits)
+    return np.exp(np.asarray(jax.nn.log_softmax(decision.logits), dtype=np.float64))
+
+
+@given(guided_decisions())
+def test_fused_policy_is_the_normalised_product_of_network_and_prior(decision):
+    logits, u, w, temperature = decision
+    product = _softmax64(logits) * _prior64(u, temperature) ** w  # paper section 3.3
+    np.testing.assert_allclose(
+        _fused(logits, u, w, temperature), product / product.sum(), atol=2e-6
+    )
+
+
+@given(guided_decisions())
+def test_full_weight_on_a_uniform_network_is_the_prior(decision):
+    _, u, _, temperature = decision
+    p_dt = _prior64(u, temperature)
+    fused = _fused(np.zeros_like(u), u, 1.0, temperature)
+    np.testing.assert_allclose(fused, p_dt / p_dt.sum(), atol=2e-6)

@@ -3,67 +3,95 @@ retried, then reported, and the other cells are kept."""
 
 from __future__ import annotations
 
+import os
+import secrets
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
 ray = pytest.importorskip("ray")
-from dtguided.experiments.executors import GridTaskError, RayExecutor  # noqa: E402
-from dtguided.experiments.grid import GridSpec, execute, run_grid  # noqa: E402
+from dtguided.experiments.executors import GridJobError, RayExecutor  # noqa: E402
+from dtguided.experiments.grid import GridSpec, run_grid  # noqa: E402
+from dtguided.experiments.jobs import execute  # noqa: E402
 from dtguided.experiments.store import Store  # noqa: E402
 
-SPEC = GridSpec(seeds=(0, 1), episodes=10, sizes=(3, 4), agents=("dt", "ppo"))
+pytestmark = pytest.mark.slow  # Ray starts its own processes
+#: The ``ray`` command of this interpreter's environment (it need not be on PATH).
+RAY_CLI = str(Path(sys.executable).with_name("ray"))
+SPEC = GridSpec(
+    seeds=(0, 1), episodes=10, problems={"cartpole": (None,), "maze": (3, 4)}, methods=("dt", "ppo")
+)
 
 
-def test_grid_on_a_cluster_address_gives_the_local_numbers(tmp_path):
-    """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI.
-
-    First in this file: ``ray stop`` must not meet the local instance of the tests below.
-    """
-    import subprocess
-    import sys
-
-    tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3", "--agents", "dt,ppo"]
-    cli = [sys.executable, "-m", "dtguided.cli", "reproduce", *tiny]
-    subprocess.run(
+@contextmanager
+def ray_head(port: int, env: dict[str, str]) -> Iterator[str]:
+    """A Ray cluster of its own, ``ray start --head --block``, stopped by signalling that one
+    process (``ray stop`` would stop every Ray instance on the machine), its files in a folder
+    of its own (not the machine's /tmp/ray, where it would be Ray's "current cluster");
+    yields its address."""
+    folder = tempfile.mkdtemp(prefix="ray-")  # short: Ray's socket paths must stay < 108
+    head = subprocess.Popen(
         [
-            "ray",
+            RAY_CLI,
             "start",
             "--head",
+            "--block",
+            "--temp-dir",
+            folder,
             "--port",
-            "6390",
+            str(port),
             "--num-cpus",
             "2",
             "--disable-usage-stats",
             "--include-dashboard=false",
         ],
-        check=True,
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
     )
     try:
+        output = []
+        for line in head.stdout:  # until it has started every process (or exited)
+            output.append(line)
+            if "Ray runtime started." in line:
+                break
+        assert head.poll() is None, "".join(output)
+        yield f"127.0.0.1:{port}"
+    finally:
+        head.terminate()  # it stops the processes it started, then exits
+        head.wait(timeout=120)
+        head.stdout.close()
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_grid_on_a_cluster_address_gives_the_local_numbers(tmp_path):
+    """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI."""
+    tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3", "--agents", "dt,ppo"]
+    cli = [sys.executable, "-m", "dtguided.cli", "reproduce", *tiny]
+    # Ray's token authentication (on by default): the head and the driver share a token.
+    env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    with ray_head(6390, env) as address:
         subprocess.run(
-            [
-                *cli,
-                "--executor",
-                "ray",
-                "--address",
-                "127.0.0.1:6390",
-                "--out",
-                str(tmp_path / "cluster"),
-            ],
+            [*cli, "--executor", "ray", "--address", address, "--out", str(tmp_path / "cluster")],
             check=True,
             capture_output=True,
+            env=env,
         )
-    finally:
-        subprocess.run(["ray", "stop"], capture_output=True)
     subprocess.run([*cli, "--out", str(tmp_path / "local")], check=True, capture_output=True)
     pd.testing.assert_frame_equal(_stored(tmp_path / "cluster"), _stored(tmp_path / "local"))
 
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init("local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
 
@@ -81,25 +109,23 @@ def test_ray_gives_the_local_numbers(local_ray, tmp_path):
     pd.testing.assert_frame_equal(_stored(tmp_path / "ray"), _stored(tmp_path / "local"))
 
 
-def flaky(task, attempts_file: str):
+def flaky(job, attempts_file: str):
     """Fails every time for PPO, logging each attempt; runs DT normally."""
-    if task.job.agent == "ppo":
+    if job.method == "ppo":
         with open(attempts_file, "a") as handle:
-            handle.write(f"{task.name}\n")
+            handle.write(f"{job.name}\n")
         raise RuntimeError("injected failure")
-    return execute(task)
+    return execute(job)
 
 
-def test_a_failing_task_is_retried_then_reported(local_ray, tmp_path):
-    import sys
-
+def test_a_failing_job_is_retried_then_reported(local_ray, tmp_path):
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
     attempts = tmp_path / "attempts.txt"
-    executor = RayExecutor(retries=2, function=lambda task: flaky(task, str(attempts)))
+    executor = RayExecutor(retries=2, function=lambda job: flaky(job, str(attempts)))
     with Store(tmp_path) as store:
-        with pytest.raises(GridTaskError, match=r"ppo on .*injected failure"):
+        with pytest.raises(GridJobError, match=r"ppo on .*injected failure"):
             run_grid(SPEC, store, executor)
         stored = store.cells()
-    assert set(stored["agent"]) == {"dt"} and len(stored) == 3  # cart pole and m = 3, 4
+    assert set(stored["method"]) == {"dt"} and len(stored) == 3  # cart pole and m = 3, 4
     lines = attempts.read_text().splitlines()
-    assert len(lines) == 2 * 3  # two PPO tasks (cart pole, maze), each tried 1 + 2 times
+    assert len(lines) == 2 * 3  # two PPO jobs (cart pole, maze), each tried 1 + 2 times

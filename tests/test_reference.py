@@ -18,15 +18,18 @@ from dtguided.experiments.store import Store
 
 REFERENCE = Path(__file__).parent / "data" / "reference-grid.csv"
 #: The reference's columns under their names of schema version 1.
-OLD_NAMES = {"env": "problem", "maze_size": "variant", "agent": "method", "weight": "guidance_weight"}
+OLD_NAMES = {
+    "env": "problem",
+    "maze_size": "variant",
+    "agent": "method",
+    "weight": "guidance_weight",
+}
 
 
 @pytest.mark.slow
 def test_paper_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch):
     monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
-    spec = GridSpec(
-        seeds=(0, 1, 2), episodes=30, problems={"cartpole": (None,), "maze": (3, 5)}
-    )
+    spec = GridSpec(seeds=(0, 1, 2), episodes=30, problems={"cartpole": (None,), "maze": (3, 5)})
     with Store(tmp_path) as store:
         run_grid(spec, store)
         ours = store.episodes().drop(columns="wall_time")
@@ -39,5 +42,6 @@ def test_paper_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch):
         pd.testing.assert_series_equal(
             ours[column], reference[column], check_dtype=False, check_exact=True
         )
-    pd.testing.assert_frame_equal(ours[keys + ["preset"]], reference[keys + ["preset"]],
-                                  check_dtype=False)
+    pd.testing.assert_frame_equal(
+        ours[[*keys, "preset"]], reference[[*keys, "preset"]], check_dtype=False
+    )

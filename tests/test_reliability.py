@@ -9,11 +9,10 @@ import sys
 import jax.numpy as jnp
 import pytest
 
-from dtguided.algos import AgentConfig, PPOConfig, train
-from dtguided.algos.train import TrainingError
+from dtguided.algos import PPO, DTGuidedPPO, PPOConfig, TrainingError, train
 from dtguided.cli import main
-from dtguided.experiments.problems import make_problem
 from dtguided.guidance import stateless
+from dtguided.problems import get_problem
 
 
 def test_nan_utility_is_reported_with_its_observation():
@@ -21,25 +20,23 @@ def test_nan_utility_is_reported_with_its_observation():
         angle = obs[2] / 0.209
         return jnp.where(obs[0] > 0.06, jnp.nan, jnp.stack([-angle, angle]))
 
-    problem = make_problem("cartpole")
-    agent = AgentConfig("dt-ppo", utility=stateless(drifting, "drifting"))
+    runs = get_problem("cartpole").runs(DTGuidedPPO(stateless(drifting, "drifting")), [0, 1], 200)
     with pytest.raises(
         TrainingError,
         match=r"utility 'drifting' returned a non-finite value on "
         r"observation \[ ?0\.0[6-9].*env step \d+",
     ):
-        train(problem.env, agent, [0, 1], problem.params_for([0, 1]), 200)
+        train(runs)
 
 
 def test_diverging_weights_stop_training_with_the_step():
-    problem = make_problem("cartpole")
-    agent = AgentConfig("ppo", ppo=PPOConfig(learning_rate=1e38, max_grad_norm=1e38))
+    method = PPO(PPOConfig(learning_rate=1e38, max_grad_norm=1e38))
     with pytest.raises(
         TrainingError,
         match=r"non-finite network weights after the PPO update "
         r"at env step 2048",
     ):
-        train(problem.env, agent, [0], problem.params_for([0]), 500)
+        train(get_problem("cartpole").runs(method, [0], 500))
 
 
 def test_unwritable_output_folder_exits_2_and_writes_nothing(capsys):
@@ -56,6 +53,7 @@ def _episodes(folder):
         ]
 
 
+@pytest.mark.slow
 def test_same_command_same_numbers(tmp_path):
     for name in ("a", "b"):
         subprocess.run(

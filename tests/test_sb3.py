@@ -8,17 +8,18 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 import torch
+from conftest import paper_runs
 from stable_baselines3 import PPO
 from stable_baselines3.common.monitor import Monitor
 
 import dtguided  # noqa: F401 (registers the ids)
-from dtguided.algos.train import train
+from dtguided.algos import train
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.experiments.presets import make_agent
-from dtguided.experiments.problems import make_problem
-from dtguided.guidance import cartpole_utility, constant, linear, maze_utility
+from dtguided.guidance import constant, linear
 from dtguided.integrations.sb3 import DTGuidedPPO, EpisodeReturns, batched
+from dtguided.problems import cartpole_utility, maze_utility
 
+pytestmark = pytest.mark.slow  # Stable-Baselines3 trains in PyTorch, step by step
 torch.set_num_threads(1)
 
 
@@ -109,11 +110,7 @@ def test_cold_start_gain_matches_the_jax_engine():
     guided = np.array([_first_50(DTGuidedPPO, s, utility=batched(cartpole_utility)) for s in seeds])
     plain = np.array([_first_50(PPO, s) for s in seeds])
     assert guided.mean() - plain.mean() >= 10.0, (guided, plain)
-    problem = make_problem("cartpole")
-    jax_seeds = list(range(20))
-    engine = train(
-        problem.env, make_agent("dt-ppo", problem), jax_seeds, problem.params_for(jax_seeds), 50
-    ).returns.mean(axis=1)
+    engine = train(paper_runs("cartpole", "dt-ppo", range(20), 50)).returns.mean(axis=1)
     # Compatible: the engine's mean lies inside the 99% bootstrap interval of SB3's mean over
     # its 5 seeds, widened by 3 return points (the two differ in their random streams only).
     interval = bootstrap_mean(guided, confidence=0.99, resamples=5000)
