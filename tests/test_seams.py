@@ -221,13 +221,7 @@ def test_a_version_1_store_is_refused_read_only_and_migrated_by_command(tmp_path
     con.close()
     with pytest.raises(StoreError, match=r"schema version 1 .* run 'dtguided migrate"):
         Store(tmp_path, read_only=True)
-    result = subprocess.run(
-        [sys.executable, "-m", "dtguided.cli", "migrate", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert "from schema version 1" in result.stdout
+    assert "from schema version 1" in _migrate(tmp_path)
     with Store(tmp_path, read_only=True) as store:
         episodes = store.episodes()
     assert episodes[["problem", "variant", "method", "seed"]].drop_duplicates().values.tolist() == [
@@ -235,13 +229,12 @@ def test_a_version_1_store_is_refused_read_only_and_migrated_by_command(tmp_path
     ]
     np.testing.assert_array_equal(episodes["return"], [0.25, 0.5])
     np.testing.assert_array_equal(episodes["guidance_weight"], [0.998, 0.997])
-    again = subprocess.run(
-        [sys.executable, "-m", "dtguided.cli", "migrate", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert "nothing to do" in again.stdout
+    assert "nothing to do" in _migrate(tmp_path)
+
+
+def _migrate(folder: Path) -> str:
+    command = [sys.executable, "-m", "dtguided.cli", "migrate", str(folder)]
+    return subprocess.run(command, capture_output=True, text=True, check=True).stdout
 
 
 def test_run_notes_are_stored_per_run(tmp_path):

@@ -54,22 +54,6 @@ ALTER TABLE episodes RENAME COLUMN weight TO guidance_weight;
 UPDATE meta SET value = '2' WHERE key = 'schema_version';
 """
 
-#: The columns of every stored episode, joined with its run (what ``episodes()`` returns).
-EPISODE_COLUMNS = (
-    "problem",
-    "variant",
-    "method",
-    "preset",
-    "seed",
-    "episode",
-    "return",
-    "length",
-    "guidance_weight",
-    "end_step",
-    "wall_time",
-)
-
-
 class StoreError(Exception):
     """The store cannot be used: corrupt, from another version, or locked."""
 
