@@ -158,7 +158,7 @@ def _sort_key(cell: Cell) -> tuple:
 
 def cells_from(episodes: pd.DataFrame) -> list[Cell]:
     """Group the joined episode rows into cells, ordered by preset, problem, variant and the
-    methods' legend order; unregistered methods get their fallback colours in that order."""
+    methods' legend order (unregistered methods after the registered ones)."""
     cells = []
     keys = ["problem", "variant", "method", "preset"]
     frame = episodes.assign(variant=episodes["variant"].astype("Int64"))
@@ -167,8 +167,6 @@ def cells_from(episodes: pd.DataFrame) -> list[Cell]:
         seeds, returns = table.index.to_numpy(), table.to_numpy(dtype=np.float64)
         cells.append(Cell(problem, as_variant(variant), method, preset, seeds, returns))
     cells.sort(key=_sort_key)
-    for cell in cells:
-        method_colour(cell.method)
     return cells
 
 
