@@ -24,6 +24,7 @@ from dtguided.cli import main
         (["--seeds", "0"], "must be >= 1, got 0"),
         (["--decay-steps", "-5"], "must be >= 1, got -5"),
         (["--constant-weight", "1.5"], "must be in [0, 1], got 1.5"),
+        (["--constant-weight", "0.5"], "--constant-weight applies to --schedule constant"),
         (["--agent", "ppo", "--temperature", "2"], "--temperature does not apply to ppo"),
         (["--agent", "dt", "--schedule", "constant"], "--schedule does not apply to dt"),
         (["--env", "cartpole", "--maze-size", "4"], "--maze-size is for --env maze"),

@@ -1,22 +1,28 @@
 """The paper grid's numbers, bitwise, against records stored before the registries existed.
 
-``tests/data/reference-grid.csv`` holds the episode records of a small paper grid (every
-method, cart pole and mazes 3 and 5, 3 seeds x 30 episodes, ``paper`` preset) as the code
-before the problem and method seams produced them (commit 'Reference fixture before the seams
-refactor'). Any change that moves a number of the paper's methods fails here.
+``tests/data/reference-grid*.csv`` hold the episode records of a small grid (every method,
+cart pole and mazes 3 and 5, 3 seeds x 30 episodes) under each preset, as the code before the
+problem and method seams produced them (commit bf0825b, 'Reference fixture before the seams
+refactor'). Any change that moves a number of the paper's methods fails here. One change is
+deliberate: under ``original-code`` DT-guided PPO now recomputes the prior term at update time
+as the authors' code did (``update_guidance="current"``); its reference rows are compared with
+the term stored at collection, the one behaviour that the old code had.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
+from dtguided.algos import configure, train
 from dtguided.experiments.grid import GridSpec, run_grid
 from dtguided.experiments.store import Store
+from dtguided.problems import get_problem
 
-REFERENCE = Path(__file__).parent / "data" / "reference-grid.csv"
+DATA = Path(__file__).parent / "data"
 #: The reference's columns under their names of schema version 1.
 OLD_NAMES = {
     "env": "problem",
@@ -24,24 +30,58 @@ OLD_NAMES = {
     "agent": "method",
     "weight": "guidance_weight",
 }
+KEYS = ["problem", "variant", "method", "seed", "episode"]
+VALUES = ["return", "length", "guidance_weight", "end_step"]
+PROBLEMS = {"cartpole": (None,), "maze": (3, 5)}
+
+
+def _reference(preset: str) -> pd.DataFrame:
+    name = "reference-grid.csv" if preset == "paper" else f"reference-grid-{preset}.csv"
+    frame = pd.read_csv(DATA / name, float_precision="round_trip").rename(columns=OLD_NAMES)
+    return frame.sort_values(KEYS).reset_index(drop=True)
+
+
+def _grid(tmp_path: Path, preset: str, methods=None) -> pd.DataFrame:
+    spec = GridSpec(
+        seeds=(0, 1, 2), episodes=30, problems=PROBLEMS, methods=methods, presets=(preset,)
+    )
+    with Store(tmp_path) as store:
+        run_grid(spec, store)
+        frame = store.episodes().drop(columns="wall_time")
+    frame = frame.astype({"variant": "float64"})
+    return frame.sort_values(KEYS).reset_index(drop=True)
+
+
+def _assert_same(ours: pd.DataFrame, reference: pd.DataFrame) -> None:
+    assert len(ours) == len(reference) > 0
+    pd.testing.assert_frame_equal(ours[KEYS], reference[KEYS], check_dtype=False)
+    for column in VALUES:
+        pd.testing.assert_series_equal(
+            ours[column], reference[column], check_dtype=False, check_exact=True
+        )
 
 
 @pytest.mark.slow
 def test_paper_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch):
     monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
-    spec = GridSpec(seeds=(0, 1, 2), episodes=30, problems={"cartpole": (None,), "maze": (3, 5)})
-    with Store(tmp_path) as store:
-        run_grid(spec, store)
-        ours = store.episodes().drop(columns="wall_time")
-    reference = pd.read_csv(REFERENCE, float_precision="round_trip").rename(columns=OLD_NAMES)
-    keys = ["problem", "variant", "method", "seed", "episode"]
-    ours = ours.astype({"variant": "float64"}).sort_values(keys).reset_index(drop=True)
-    reference = reference.sort_values(keys).reset_index(drop=True)
-    assert len(ours) == len(reference) == 15 * 3 * 30
-    for column in ("return", "length", "guidance_weight", "end_step"):
-        pd.testing.assert_series_equal(
-            ours[column], reference[column], check_dtype=False, check_exact=True
-        )
-    pd.testing.assert_frame_equal(
-        ours[[*keys, "preset"]], reference[[*keys, "preset"]], check_dtype=False
-    )
+    ours = _grid(tmp_path, "paper")
+    assert len(ours) == 15 * 3 * 30
+    _assert_same(ours, _reference("paper"))
+
+
+@pytest.mark.slow
+def test_original_code_records_are_bitwise_the_reference(tmp_path, monkeypatch):
+    monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
+    reference = _reference("original-code")
+    others = ("dt", "ppo", "tl-ppo", "se-ppo", "il-ppo")
+    ours = _grid(tmp_path, "original-code", others)
+    _assert_same(ours, reference[reference["method"] != "dt-ppo"].reset_index(drop=True))
+    guided = reference[reference["method"] == "dt-ppo"]
+    for name, variants in PROBLEMS.items():
+        problem = get_problem(name)
+        method = replace(configure("dt-ppo", problem, "original-code"), update_guidance="stored")
+        env = problem.env(PROBLEMS["maze"] if name == "maze" else variants)
+        result = train(problem.runs(method, (0, 1, 2), 30, variants, env))
+        rows = guided[guided["problem"] == name]
+        assert result.returns.ravel().tolist() == rows["return"].tolist()
+        assert result.guidance_weights.ravel().tolist() == rows["guidance_weight"].tolist()

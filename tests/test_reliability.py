@@ -33,7 +33,7 @@ def test_diverging_weights_stop_training_with_the_step():
     method = PPO(PPOConfig(learning_rate=1e38, max_grad_norm=1e38))
     with pytest.raises(
         TrainingError,
-        match=r"non-finite network weights after the PPO update "
+        match=r"non-finite network weights after the ppo update "
         r"at env step 2048",
     ):
         train(get_problem("cartpole").runs(method, [0], 500))

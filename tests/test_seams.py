@@ -260,3 +260,83 @@ def test_run_notes_are_stored_per_run(tmp_path):
         runs = store.runs()
     assert runs["notes"].tolist() == ['{"agreement": 0.97}', '{"agreement": null}']
     assert runs["variant"].isna().all() and runs["seed"].tolist() == [3, 4]
+
+
+def test_a_broken_plugin_is_one_line_and_exit_2(tmp_path):
+    broken = tmp_path / "broken.py"
+    broken.write_text("def oops(:\n")
+    result = subprocess.run(
+        [sys.executable, "-m", "dtguided.cli", "--plugin", str(broken), "list"],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    errors = [line for line in result.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "could not be loaded: SyntaxError" in errors[0]
+
+
+def test_registrations_are_checked():
+    from dataclasses import dataclass, field
+
+    from dtguided.algos import Method, PPOConfig
+    from dtguided.problems import Variants
+    from dtguided.problems.maze import MazeProblem
+    from dtguided.problems.problem import register_problem
+
+    class Clash(MazeProblem):
+        name = "clash"
+        variants = Variants("size", "--maze-size", 2, 9, 5, grid=(3,), quick=(3,))
+
+    with pytest.raises(ValueError, match="the flag --maze-size is taken by maze"):
+        register_problem(Clash())
+    with pytest.raises(ValueError, match=r"must be in 2\.\.9, got 12"):
+        Variants("size", "--clash-size", 2, 9, 5, grid=(12,), quick=(3,))
+
+    @dataclass(frozen=True)
+    class Unconfigured(Method):
+        name = "unconfigured"
+        label = "Unconfigured"
+        ppo: PPOConfig = field(default_factory=PPOConfig)
+
+        def decide(self, params, obs, utilities, env_steps, minibatches):
+            raise AssertionError("never called")
+
+    with pytest.raises(ValueError, match="must define its 'configure'"):
+        register_method(Unconfigured)
+
+
+def test_the_grid_resolves_default_variants_and_refuses_methods_with_no_cell():
+    from dtguided.experiments.grid import GridSpec
+
+    assert GridSpec(problems={"maze": (None,)}).problems == {"maze": (5,)}
+    with pytest.raises(ValueError, match="tl-ppo runs on no cell of this grid: tl-ppo has no"):
+        GridSpec(problems={"cartpole": (None,)}, methods=("tl-ppo", "ppo"))
+
+
+def test_a_migrated_store_is_not_resumed(tmp_path):
+    from dtguided.experiments.grid import GridSpec, run_grid
+
+    con = duckdb.connect(str(tmp_path / "results.duckdb"))
+    con.execute(_VERSION_1)
+    con.close()
+    with Store(tmp_path) as store:
+        assert store.migrated_from == 1 and not store.resumable
+        spec = GridSpec(seeds=(7,), episodes=2, problems={"maze": (5,)}, methods=("dt",))
+        with pytest.raises(StoreError, match="a grid cannot resume into it"):
+            run_grid(spec, store)
+    with Store(tmp_path, read_only=True) as store:
+        assert len(store.episodes()) == 2  # untouched
+
+
+@pytest.mark.slow
+def test_the_process_pool_keeps_the_other_jobs_when_one_fails(tmp_path):
+    from dtguided.experiments.executors import GridJobError, ProcessExecutor
+    from dtguided.experiments.jobs import Job
+
+    good = Job("cartpole", "dt", "paper", (None,), (None,), (0,), 2)
+    bad = Job("cartpole", "dt", "paper", (None,), (None,), (1,), 2, (str(tmp_path / "gone.py"),))
+    finished = []
+    with pytest.raises(GridJobError, match=r"1 job\(s\) failed: dt on cartpole .* gone\.py"):
+        for cells in ProcessExecutor(1).run([bad, good], None):
+            finished += cells
+    assert [cell.key.seeds for cell in finished] == [(0,)]

@@ -379,7 +379,12 @@ def _with_options(method: Method, args: argparse.Namespace) -> Method:
         )
     if args.dt_action is not None:
         changes["dt_action"] = args.dt_action
-    return replace(method, **changes)
+    method = replace(method, **changes)
+    if args.constant_weight is not None and method.schedule.kind != "constant":
+        raise ValueError(
+            f"--constant-weight applies to --schedule constant, not {method.schedule.kind}"
+        )
+    return method
 
 
 def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Method]:
@@ -419,6 +424,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     try:
         result = train(runs, _progress_bar(args.episodes))
+    except ValueError as error:  # a utility of the wrong shape, found before training
+        parser.error(str(error))
     except TrainingError as error:
         print(f"dtguided train: error: {error}", file=sys.stderr)
         return 1
@@ -507,7 +514,7 @@ class _GridProgress:
     def on_cell(self, key, ran: bool) -> None:
         print(f"{'stored' if ran else 'already stored'}: {key.name}", flush=True)
         self.grid.update(1)
-        bar = self.jobs.pop(f"{key.method} on {key.problem} ({key.preset})", None)
+        bar = self.jobs.pop(key.job_name, None)
         if bar is not None:
             bar.close()
 
@@ -559,6 +566,9 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     try:
         with store:
             run_grid(spec, store, executor, bars.on_cell, bars.progress)
+    except (ValueError, StoreError) as error:
+        bars.close()
+        parser.error(str(error))
     except (TrainingError, GridJobError) as error:
         print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
         return 1
@@ -614,7 +624,9 @@ def _migrate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 def _load_plugins(argv: Sequence[str]) -> None:
     """Import the ``--plugin`` modules before the parser is built from the registries."""
-    early = argparse.ArgumentParser(prog="dtguided", add_help=False)
+    early = argparse.ArgumentParser(
+        prog="dtguided", usage="dtguided [--plugin MODULE] COMMAND ...", add_help=False
+    )
     early.add_argument("--plugin", action="append", default=[])
     known, _ = early.parse_known_args(argv)
     try:

@@ -23,19 +23,22 @@ def load_plugin(plugin: str) -> None:
         plugin = str(path.resolve())
     if plugin in _LOADED:
         return
+    if path.suffix == ".py" and not path.is_file():
+        raise ValueError(f"plugin file {plugin!r} does not exist")
+    name = f"dtguided_plugin_{path.stem}" if path.suffix == ".py" else plugin
     try:
         if path.suffix == ".py":
-            if not path.is_file():
-                raise ValueError(f"plugin file {plugin!r} does not exist")
-            name = f"dtguided_plugin_{path.stem}"
             spec = importlib.util.spec_from_file_location(name, plugin)
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
             spec.loader.exec_module(module)
         else:
             importlib.import_module(plugin)
-    except ImportError as error:
-        raise ValueError(f"plugin {plugin!r} could not be imported: {error}") from error
+    except Exception as error:  # the user's module failed: say which, in one line
+        sys.modules.pop(name, None)
+        raise ValueError(
+            f"plugin {plugin!r} could not be loaded: {type(error).__name__}: {error}"
+        ) from error
     _LOADED.append(plugin)
 
 

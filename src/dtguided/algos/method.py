@@ -6,7 +6,8 @@ role that the generic training program calls (Rejax's shape):
 - :meth:`Method.decide`: inside the jitted step, the logits it acts from, the guidance term
   stored with the transition and the guidance weight in force;
 - :meth:`Method.choose`: the action (a sample from those logits unless the method says else);
-- :meth:`Method.update`: inside the jitted iteration, what it learns from a rollout;
+- :meth:`Method.update`: inside the jitted iteration, what it learns from a rollout (given the
+  run's env steps and minibatches so far, as ``decide`` is);
 - :meth:`Method.warm_start`: on the host, before training, what it does first (cloning an
   expert, pretraining on another problem), with what that cost;
 - :meth:`Method.configure`: the method as a preset configures it on a problem.
@@ -17,13 +18,13 @@ grid, the store, the report and the command line read the registry.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
 
 import jax
 import numpy as np
 
-from dtguided.algos.ppo import Batch, LearnerState, PPOConfig, update
+from dtguided.algos.ppo import Batch, LearnerState, PPOConfig, Transition, rollout_batch, update
 from dtguided.envs.base import Env
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
@@ -33,7 +34,9 @@ if TYPE_CHECKING:
 
 
 class Decision(NamedTuple):
-    """What a method makes of one observation."""
+    """What a method makes of one observation. A method that PPO updates must keep
+    ``logits == fuse(actor_logits(params, obs), guidance)`` (or store the term its update
+    rebuilds them from): PPO's loss recomputes the acting policy from the stored term."""
 
     logits: jax.Array  # the policy that acts (and that the transition's log-prob is under)
     guidance: jax.Array  # [num_actions]: stored with the transition, added to the actor's logits
@@ -102,7 +105,7 @@ class Method:
 
     name: ClassVar[str]
     label: ClassVar[str]
-    colour: ClassVar[str] = "tab:gray"
+    colour: ClassVar[str | None] = None  # None: one chosen from its name (analysis.results)
     hatch: ClassVar[str] = ""
     summary: ClassVar[str] = ""
     learns: ClassVar[bool] = True
@@ -119,8 +122,22 @@ class Method:
         del utilities
         return jax.random.categorical(key, decision.logits)
 
-    def update(self, learner: LearnerState, batch: Batch, key: jax.Array) -> LearnerState:
-        return update(learner, batch, key, self.ppo)
+    def update(
+        self,
+        learner: LearnerState,
+        rollout: Transition,
+        last_obs: jax.Array,
+        key: jax.Array,
+        env_steps,
+        minibatches,
+    ) -> LearnerState:
+        """Learn from one rollout ``[n_steps]`` (``last_obs``: the observation after it)."""
+        del env_steps, minibatches
+        return update(learner, self.batch(learner, rollout, last_obs), key, self.ppo)
+
+    def batch(self, learner: LearnerState, rollout: Transition, last_obs: jax.Array) -> Batch:
+        """PPO's batch of the rollout: advantages and returns from the critic (GAE)."""
+        return rollout_batch(rollout, learner.params, last_obs, self.ppo)
 
     def warm_start(self, runs: Runs) -> WarmStart | None:
         del runs
@@ -154,10 +171,19 @@ _METHODS: dict[str, type[Method]] = {}
 
 
 def register_method(method: type[Method]) -> type[Method]:
-    """Register a method class under its ``name`` (usable as a class decorator)."""
+    """Register a method class under its ``name`` (usable as a class decorator): a frozen
+    dataclass subclassing :class:`Method`, with a ``ppo`` field and its own ``configure``."""
     for attribute in ("name", "label"):
         if not isinstance(getattr(method, attribute, None), str):
             raise ValueError(f"a method needs a class attribute {attribute!r} (a string)")
+    shown = method.name
+    if not (isinstance(method, type) and issubclass(method, Method)):
+        raise ValueError(f"method {shown!r} must subclass dtguided.algos.Method")
+    if not is_dataclass(method) or "ppo" not in {f.name for f in fields(method)}:
+        raise ValueError(f"method {shown!r} must be a dataclass with a 'ppo' field")
+    for role in ("decide", "configure"):
+        if getattr(method, role) is getattr(Method, role):
+            raise ValueError(f"method {shown!r} must define its {role!r}")
     if method.name in _METHODS and _METHODS[method.name] is not method:
         raise ValueError(f"a method named {method.name!r} is already registered")
     _METHODS[method.name] = method
@@ -171,7 +197,10 @@ def method_names() -> tuple[str, ...]:
 
 def get_method(name: str) -> type[Method]:
     if name not in _METHODS:
-        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(_METHODS)}")
+        raise ValueError(
+            f"unknown method {name!r}; expected one of {', '.join(_METHODS)} (a method of your "
+            "own: register it in a module loaded with --plugin)"
+        )
     return _METHODS[name]
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import optax
 
 from dtguided.algos.networks import Params, actor_logits, critic_value, over_sequence
-from dtguided.guidance.fusion import fuse
+from dtguided.guidance.fusion import fuse, guidance_term
 
 
 @dataclass(frozen=True)
@@ -116,8 +116,20 @@ class Batch(NamedTuple):
     importance: jax.Array  # per-sample importance weight (1 for plain PPO)
 
 
-def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array, dict]:
-    """Clipped surrogate + vf_coef * value MSE + ent_coef * (-entropy), as SB3 computes them."""
+def distillation_loss(params: Params, batch: Batch) -> jax.Array:
+    """``KL(pi_fused || pi_net)`` on the minibatch, the fused policy held fixed: pulls the
+    network's own logits toward the guided policy, so that it has absorbed the prior's
+    behaviour when the guidance weight reaches 0 (the term vanishes with w)."""
+    net = actor_logits(params, batch.obs)
+    target = jax.nn.log_softmax(jax.lax.stop_gradient(fuse(net, batch.guidance)))
+    return jnp.mean(jnp.sum(jnp.exp(target) * (target - jax.nn.log_softmax(net)), axis=-1))
+
+
+def ppo_loss(
+    params: Params, batch: Batch, config: PPOConfig, distillation: float = 0.0
+) -> tuple[jax.Array, dict]:
+    """Clipped surrogate + vf_coef * value MSE + ent_coef * (-entropy), as SB3 computes them,
+    plus ``distillation`` times :func:`distillation_loss` where it is not 0."""
     logits = policy_logits(params, batch.obs, batch.guidance)
     log_probs = jax.nn.log_softmax(logits)
     log_prob = jnp.take_along_axis(log_probs, batch.action[:, None], axis=-1)[:, 0]
@@ -131,6 +143,8 @@ def ppo_loss(params: Params, batch: Batch, config: PPOConfig) -> tuple[jax.Array
     value_loss = jnp.mean(batch.importance * (batch.returns - value) ** 2)
     entropy = -jnp.mean(jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1))
     loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+    if distillation:
+        loss = loss + distillation * distillation_loss(params, batch)
     td_error = batch.returns - value
     return loss, {
         "loss": loss,
@@ -179,10 +193,12 @@ class LearnerState(NamedTuple):
 
 
 def gradient_step(
-    learner: LearnerState, batch: Batch, config: PPOConfig
+    learner: LearnerState, batch: Batch, config: PPOConfig, distillation: float = 0.0
 ) -> tuple[LearnerState, dict]:
     """One optimiser step on one minibatch."""
-    (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(learner.params, batch, config)
+    (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
+        learner.params, batch, config, distillation
+    )
     updates, opt_state = make_optimizer(config).update(grads, learner.opt_state, learner.params)
     return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
 
@@ -225,22 +241,57 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
     return order
 
 
-def update(learner: LearnerState, batch: Batch, key: jax.Array, config: PPOConfig) -> LearnerState:
-    """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches."""
-    n_minibatches = config.n_steps // config.batch_size
+def guided_minibatch(minibatch: Batch, weight: jax.Array, old_params: Params | None) -> Batch:
+    """A minibatch whose guidance holds ``log p_DT``, evaluated with the guidance weight in
+    force now (the authors' code recomputed the prior term at every minibatch). With
+    ``old_params`` (the rollout's weights) the old log-probs are recomputed at that weight too,
+    so that the ratio is 1 before the first step; without, they stay as collected."""
+    minibatch = minibatch._replace(guidance=guidance_term(weight, minibatch.guidance))
+    if old_params is None:
+        return minibatch
+    old = jax.nn.log_softmax(policy_logits(old_params, minibatch.obs, minibatch.guidance))
+    old_log_prob = jnp.take_along_axis(old, minibatch.action[:, None], axis=-1)[:, 0]
+    return minibatch._replace(old_log_prob=old_log_prob)
 
-    def epoch(learner, epoch_key):
+
+def update(
+    learner: LearnerState,
+    batch: Batch,
+    key: jax.Array,
+    config: PPOConfig,
+    weights: jax.Array | None = None,
+    consistent: bool = False,
+    distillation: float = 0.0,
+) -> LearnerState:
+    """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches.
+
+    ``weights`` ``[n_epochs, n_minibatches]`` (DT-guided PPO's ``current`` and ``consistent``
+    updates): the batch's guidance holds ``log p_DT``, and each minibatch is evaluated with its
+    own guidance weight (:func:`guided_minibatch`; ``consistent`` recomputes the old log-probs
+    at it). Without, the guidance stored with each transition is used as it is.
+    """
+    n_minibatches = config.n_steps // config.batch_size
+    guided = weights is not None
+    old_params = learner.params if consistent else None
+
+    def epoch(learner, inputs):
+        epoch_key, epoch_weights = inputs if guided else (inputs, None)
         order = permutation(epoch_key, config.n_steps)
         minibatches = jax.tree.map(
             lambda x: x[order].reshape(n_minibatches, config.batch_size, *x.shape[1:]), batch
         )
 
-        def step(learner, minibatch):
-            learner, _ = gradient_step(learner, minibatch, config)
+        def step(learner, inputs):
+            minibatch, weight = inputs if guided else (inputs, None)
+            if guided:
+                minibatch = guided_minibatch(minibatch, weight, old_params)
+            learner, _ = gradient_step(learner, minibatch, config, distillation)
             return learner, None
 
-        learner, _ = jax.lax.scan(step, learner, minibatches)
+        xs = (minibatches, epoch_weights) if guided else minibatches
+        learner, _ = jax.lax.scan(step, learner, xs)
         return learner, None
 
-    learner, _ = jax.lax.scan(epoch, learner, jax.random.split(key, config.n_epochs))
+    keys = jax.random.split(key, config.n_epochs)
+    learner, _ = jax.lax.scan(epoch, learner, (keys, weights) if guided else keys)
     return learner

@@ -19,7 +19,7 @@ import numpy as np
 
 from dtguided.algos.method import Method, Runs, WarmStart
 from dtguided.algos.networks import init_actor_critic
-from dtguided.algos.ppo import LearnerState, PPOConfig, Transition, make_optimizer, rollout_batch
+from dtguided.algos.ppo import LearnerState, PPOConfig, Transition, make_optimizer
 from dtguided.envs.base import Env
 from dtguided.guidance.utilities import check_utility
 
@@ -205,8 +205,9 @@ def iteration(state: RunState, env_params: Any, env: Env, method: Method) -> Run
     new, rollout = jax.lax.scan(step, state, length=method.ppo.n_steps)
     if method.learns:
         key, update_key = jax.random.split(new.key)
-        batch = rollout_batch(rollout, new.learner.params, new.obs, method.ppo)
-        learner = method.update(new.learner, batch, update_key)
+        learner = method.update(
+            new.learner, rollout, new.obs, update_key, new.env_steps, new.minibatches
+        )
         new = new._replace(
             learner=learner,
             key=key,
@@ -294,7 +295,7 @@ def _check_health(health: Health, seeds: Sequence[int], method: Method) -> None:
         )
     for slot in np.flatnonzero(parameter_steps >= 0):
         raise TrainingError(
-            f"non-finite network weights after the PPO update at env step "
+            f"non-finite network weights after the {method.name} update at env step "
             f"{parameter_steps[slot]} (run of seed {seeds[slot]}); training stopped"
         )
 

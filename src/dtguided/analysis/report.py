@@ -44,11 +44,17 @@ from dtguided.analysis.results import (
     variant_order,
     variants_of,
 )
-from dtguided.analysis.statistics import Estimate, bootstrap_mean, paired_relative_gain
+from dtguided.analysis.statistics import (
+    Estimate,
+    bootstrap_dip,
+    bootstrap_mean,
+    paired_relative_gain,
+)
 from dtguided.experiments.store import Store
 
 PHASE = 50
 WINDOW = 10  # episodes averaged around each of the paper's read-off points
+DIP_WINDOW = 10  # episodes in the moving mean of the withdrawal dip
 RLIABLE_REPS = 1000  # probability of improvement costs a Mann-Whitney U test per resample
 
 
@@ -90,18 +96,50 @@ def _problems(cells: list[Cell]) -> list[str]:
     return sorted({c.problem for c in cells}, key=problem_order)
 
 
+def _row_header(cells: list[Cell], problem: str) -> str:
+    return variant_axis(problem) if variants_of(cells) != [None] else "problem"
+
+
+def _row_label(problem: str, variant: int | None) -> str:
+    return cell_name(problem, variant) if variant is None else str(variant)
+
+
+def _dip_table(cells: list[Cell], problem: str, preset: str) -> Table:
+    """The withdrawal dip (``statistics.withdrawal_dip``) of every method, by variant."""
+    methods = _methods(cells)
+    rows = []
+    for variant in variants_of(cells):
+        row = [_row_label(problem, variant)]
+        for method in methods:
+            cell = find(cells, problem, method, preset, variant)
+            dip = (
+                None
+                if cell is None
+                else bootstrap_dip(cell.returns, cell.guidance_weights, DIP_WINDOW)
+            )
+            row.append("-" if dip is None else _fmt(dip))
+        rows.append(row)
+    caption = (
+        f"Withdrawal dip [95% CI over seeds]: the largest drop of the mean curve's "
+        f"{DIP_WINDOW}-episode moving mean below its running maximum, from the first episode "
+        "whose mean guidance weight is below 1 (from the start for methods without guidance)."
+    )
+    header = [_row_header(cells, problem), *(method_label(m) for m in methods)]
+    return Table(header, rows, caption)
+
+
 def _mean_table(cells: list[Cell], problem: str, preset: str) -> Table:
     """Fig. 4's numbers: variants (rows) x methods (cols), the paper's value beside ours
     for the methods that the paper reports on this problem."""
     paper = paper_values.PAPER_MEANS.get(problem, {})
-    header = [variant_axis(problem) if variants_of(cells) != [None] else "problem"]
+    header = [_row_header(cells, problem)]
     for method in _methods(cells):
         if method in paper:
             header.append(f"{method_label(method)} (paper)")
         header.append(f"{method_label(method)} (ours)")
     rows = []
     for variant in variants_of(cells):
-        row = [cell_name(problem, variant) if variant is None else str(variant)]
+        row = [_row_label(problem, variant)]
         for method in _methods(cells):
             if method in paper:
                 value = paper[method].get(variant)
@@ -177,6 +215,7 @@ def _problem_section(cells, cell_table, problem: str, preset: str, folder: Path)
     curve = _curve_table(cells, problem)
     if curve is not None:
         section.tables.append(curve)
+    section.tables.append(_dip_table(cells, problem, preset))
     section.figures += _problem_figures(cells, cell_table, problem, preset, folder)
     return section
 
@@ -333,8 +372,8 @@ def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
     section = Section(f"Aggregate statistics with rliable ({preset})")
     section.text.append(
         "Score of a run: its mean return over all training episodes, normalised to [0, 1] by "
-        "the problem's worst and best possible returns. Tasks: a problem's variants (every "
-        "maze size; cart pole is one task). IQM and probability of improvement with 95% "
+        "the problem's worst and best possible returns. Tasks: a problem's variants (a problem "
+        "without variants is one task). IQM and probability of improvement with 95% "
         f"stratified-bootstrap CIs ({RLIABLE_REPS} resamples)."
     )
     for problem in _problems(cells):

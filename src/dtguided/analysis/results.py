@@ -19,13 +19,12 @@ from dtguided.algos.method import Method, get_method, method_names
 from dtguided.algos.presets import PRESETS
 from dtguided.problems.problem import find_problem, problem_names
 
-#: Colours of the methods that are not registered here, given in order of first appearance
+#: Colours of the methods that are not registered here, chosen by a checksum of the name
 #: (none is a built-in method's colour).
 FALLBACK_COLOURS = (
     "tab:pink",
     "tab:olive",
     "tab:cyan",
-    "tab:gray",
     "black",
     "gold",
     "navy",
@@ -50,7 +49,7 @@ def method_colour(name: str) -> str:
     """The method's registered colour; else one of the fallback colours chosen by a checksum of
     its name, so a name keeps its colour across figures, reports and processes."""
     method = _method(name)
-    if method is not None:
+    if method is not None and method.colour is not None:
         return method.colour
     return FALLBACK_COLOURS[zlib.crc32(name.encode()) % len(FALLBACK_COLOURS)]
 
@@ -125,6 +124,7 @@ class Cell:
     preset: str
     seeds: np.ndarray  # [runs]
     returns: np.ndarray  # [runs, episodes]
+    guidance_weights: np.ndarray  # [runs, episodes]: w at each episode's last action
 
     @property
     def name(self) -> str:
@@ -158,17 +158,19 @@ def _sort_key(cell: Cell) -> tuple:
 
 def cells_from(episodes: pd.DataFrame) -> list[Cell]:
     """Group the joined episode rows into cells, ordered by preset, problem, variant and the
-    methods' legend order; unregistered methods get their fallback colours in that order."""
+    methods' legend order (unregistered methods after the registered ones)."""
     cells = []
     keys = ["problem", "variant", "method", "preset"]
     frame = episodes.assign(variant=episodes["variant"].astype("Int64"))
     for (problem, variant, method, preset), group in frame.groupby(keys, dropna=False, sort=False):
-        table = group.pivot(index="seed", columns="episode", values="return").sort_index()
-        seeds, returns = table.index.to_numpy(), table.to_numpy(dtype=np.float64)
-        cells.append(Cell(problem, as_variant(variant), method, preset, seeds, returns))
+        tables = [
+            group.pivot(index="seed", columns="episode", values=column).sort_index()
+            for column in ("return", "guidance_weight")
+        ]
+        seeds = tables[0].index.to_numpy()
+        returns, weights = (table.to_numpy(dtype=np.float64) for table in tables)
+        cells.append(Cell(problem, as_variant(variant), method, preset, seeds, returns, weights))
     cells.sort(key=_sort_key)
-    for cell in cells:
-        method_colour(cell.method)
     return cells
 
 

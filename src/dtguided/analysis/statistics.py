@@ -75,3 +75,46 @@ def paired_relative_gain(
     tail = (1.0 - confidence) / 2.0
     low, high = np.quantile(samples, [tail, 1.0 - tail])
     return Estimate(float(gain(treated, baseline)), float(low), float(high))
+
+
+def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """The trailing ``window``-point mean of a curve ``[E]`` (shorter windows at the start)."""
+    window = max(1, min(window, values.shape[-1]))
+    cumulative = np.cumsum(np.concatenate([[0.0], values]))
+    head = cumulative[1:window] / np.arange(1, window)
+    tail = (cumulative[window:] - cumulative[:-window]) / window
+    return np.concatenate([head, tail])
+
+
+def withdrawal_dip(returns: np.ndarray, guidance_weights: np.ndarray, window: int = 10) -> float:
+    """The *withdrawal dip* of a method's runs ``[runs, E]``: the largest drop of the mean
+    curve's ``window``-episode moving mean below its running maximum, at or after the first
+    episode whose mean guidance weight is below 1 (guidance starts to fade; from the start for
+    a method without guidance). 0 when the curve never falls below its best so far."""
+    curve = moving_mean(returns.mean(axis=0), window)
+    fading = np.flatnonzero(guidance_weights.mean(axis=0) < 1.0)
+    if fading.size == 0:
+        return 0.0
+    start = fading[0]
+    drops = np.maximum.accumulate(curve)[start:] - curve[start:]
+    return float(drops.max())
+
+
+def bootstrap_dip(
+    returns: np.ndarray,
+    guidance_weights: np.ndarray,
+    window: int = 10,
+    confidence: float = 0.95,
+    resamples: int = 1000,
+    seed: int = 0,
+) -> Estimate:
+    """:func:`withdrawal_dip` with a percentile-bootstrap interval over runs."""
+    rng = np.random.default_rng(seed)
+    runs = returns.shape[0]
+    samples = [
+        withdrawal_dip(returns[index], guidance_weights[index], window)
+        for index in rng.integers(0, runs, (resamples, runs))
+    ]
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(samples, [tail, 1.0 - tail])
+    return Estimate(withdrawal_dip(returns, guidance_weights, window), float(low), float(high))

@@ -109,13 +109,22 @@ class ProcessExecutor:
             initializer=pin_worker,
             initargs=(self.cores, counter, messages),
         ) as pool:
-            pending = {pool.submit(_run_in_worker, job) for job in jobs}
+            pending = {pool.submit(_run_in_worker, job): job for job in jobs}
+            failures: list[tuple[Job, BaseException]] = []
             while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                finished, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 _drain(messages, progress)
                 for future in finished:
-                    yield future.result()
+                    job = pending.pop(future)
+                    try:
+                        cells = future.result()
+                    except Exception as error:  # reported below, after the other jobs finish
+                        failures.append((job, error))
+                        continue
+                    yield cells
             _drain(messages, progress)
+        if failures:
+            raise GridJobError(failures)
 
 
 def _drain(messages, progress: Progress) -> None:
@@ -129,7 +138,8 @@ def _drain(messages, progress: Progress) -> None:
 
 
 class GridJobError(RuntimeError):
-    """Some jobs failed after their retries; the cells of the other jobs were stored."""
+    """Some jobs failed (after their retries, on Ray); the cells of the other jobs were
+    stored."""
 
     def __init__(self, failures: list[tuple[Job, BaseException]]):
         self.failures = failures
@@ -137,7 +147,7 @@ class GridJobError(RuntimeError):
             f"{job.name} {list(job.pending)}: {type(error).__name__}: {error}"
             for job, error in failures
         ]
-        super().__init__(f"{len(failures)} job(s) failed after retries: " + "; ".join(lines))
+        super().__init__(f"{len(failures)} job(s) failed: " + "; ".join(lines))
 
 
 class RayExecutor:

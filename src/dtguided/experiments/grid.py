@@ -14,7 +14,7 @@ from dtguided.algos.method import get_method, method_names
 from dtguided.algos.presets import check_preset
 from dtguided.experiments.executors import Executor, InProcessExecutor
 from dtguided.experiments.jobs import Job, cell_key, expected_cost
-from dtguided.experiments.store import CellKey, Store
+from dtguided.experiments.store import CellKey, Store, StoreError
 from dtguided.plugins import loaded_plugins
 from dtguided.problems.problem import Problem, get_problem
 
@@ -50,7 +50,6 @@ class GridSpec:
     presets: tuple[str, ...] = ("paper",)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "problems", dict(self.problems))
         if not self.seeds:
             raise ValueError("the grid needs at least one seed")
         if self.episodes < 1:
@@ -59,12 +58,15 @@ class GridSpec:
             check_preset(preset)
         for method in self.methods or ():
             get_method(method)
+        problems = {}
         for name, variants in self.problems.items():
-            problem = get_problem(name)
             if not variants:
                 raise ValueError(f"problem {name!r} needs at least one variant")
-            for variant in variants:
-                problem.check_variant(variant)
+            problem = get_problem(name)
+            problems[name] = tuple(problem.check_variant(v) for v in variants)
+        object.__setattr__(self, "problems", problems)
+        for method in self.methods or ():
+            _check_runs_somewhere(method, problems)
 
     def methods_on(self, problem: Problem, variant: int | None) -> tuple[str, ...]:
         """The methods of this grid that run on ``problem`` at ``variant``."""
@@ -74,6 +76,20 @@ class GridSpec:
             if name in wanted and _supports(name, problem, variant):
                 chosen.append(name)
         return tuple(chosen)
+
+
+def _check_runs_somewhere(method: str, problems: Mapping[str, tuple]) -> None:
+    """Refuse a method asked for by name that none of the grid's cells can run, with the
+    method's own reason (rather than a grid of 0 cells)."""
+    reasons = []
+    for name, variants in problems.items():
+        for variant in variants:
+            try:
+                get_method(method).check(get_problem(name), variant)
+                return
+            except ValueError as error:
+                reasons.append(str(error))
+    raise ValueError(f"{method} runs on no cell of this grid: {reasons[0]}")
 
 
 def _supports(method: str, problem: Problem, variant: int | None) -> bool:
@@ -114,7 +130,13 @@ def count_cells(spec: GridSpec) -> int:
 
 def plan(spec: GridSpec, store: Store) -> tuple[list[Job], list[CellKey]]:
     """The jobs still to run (their pending cells only), largest :func:`expected_cost` first,
-    and the keys of the cells already stored."""
+    and the keys of the cells already stored. A store migrated from an older schema is refused
+    (StoreError): its cells cannot be matched to this code's configurations."""
+    if not store.resumable:
+        raise StoreError(
+            f"results store {str(store.file)!r} was migrated from an older dtguided: it can be "
+            "reported and exported, but a grid cannot resume into it; use another --out folder"
+        )
     todo, done = [], []
     for job in jobs(spec):
         keys = {variant: cell_key(job, variant) for variant in job.pending}

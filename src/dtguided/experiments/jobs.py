@@ -3,7 +3,8 @@
 A *cell* is one method on one problem variant under one preset, over all seeds (the unit the
 store keeps); a *run* is one seed of a cell. A *job* trains the pending cells of a method on a
 problem together, all variants in one compiled program, so compile time is paid once. This is
-the worker side of the grid: :func:`execute` is pure and runs in any process.
+the worker side of the grid: :func:`execute` needs nothing but its job (it loads the job's
+plugins), so it runs in any process.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dtguided.algos.method import Method, Runs, configure
 from dtguided.algos.train import train
 from dtguided.envs.base import Env
 from dtguided.experiments.output import versions
-from dtguided.experiments.store import CellData, CellKey
+from dtguided.experiments.store import CellData, CellKey, job_name
 from dtguided.plugins import load_plugins
 from dtguided.problems.problem import Problem, get_problem
 
@@ -42,7 +43,7 @@ class Job:
 
     @property
     def name(self) -> str:
-        return f"{self.method} on {self.problem} ({self.preset})"
+        return job_name(self.problem, self.method, self.preset)
 
 
 def setting(job: Job) -> tuple[Problem, Env, Method]:

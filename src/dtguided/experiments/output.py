@@ -92,7 +92,7 @@ def write_run(path: Path, seeds: Sequence[int], result: TrainResult, meta: dict[
         "env_steps": result.env_steps.tolist(),
         "pretrain_steps": result.pretrain_steps.tolist(),
         "pretrain_seconds": result.pretrain_seconds,
-        **{
+        "notes": {
             name: [None if np.isnan(v) else float(v) for v in values]
             for name, values in result.notes.items()
         },

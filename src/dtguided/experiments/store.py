@@ -5,7 +5,9 @@ single transaction when it completes, so a reader never sees part of a cell and 
 grid loses at most the cells in flight. DuckDB locks the file for one writing process; a second
 one gets a clear refusal. Columns are generic: a problem's name and its variant (the maze's
 size, or NULL). A store of schema version 1 (``env``, ``maze_size``, ``agent``) is migrated in
-place when opened for writing, and refused with that advice when opened read-only.
+place when opened for writing, and refused with that advice when opened read-only. A migrated
+store is for reading (report, export): its cells were keyed by the old configuration, so a grid
+run into it is refused rather than run again beside them.
 """
 
 from __future__ import annotations
@@ -52,10 +54,17 @@ ALTER TABLE runs RENAME COLUMN agent TO method;
 ALTER TABLE runs ADD COLUMN notes VARCHAR;
 ALTER TABLE episodes RENAME COLUMN weight TO guidance_weight;
 UPDATE meta SET value = '2' WHERE key = 'schema_version';
+INSERT INTO meta VALUES ('migrated_from', '1');
 """
+
 
 class StoreError(Exception):
     """The store cannot be used: corrupt, from another version, or locked."""
+
+
+def job_name(problem: str, method: str, preset: str) -> str:
+    """The name of the job that trains a method's cells on a problem under a preset."""
+    return f"{method} on {problem} ({preset})"
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,10 @@ class CellKey:
         variant = "" if self.variant is None else f" {self.variant}"
         return f"{self.method} on {self.problem}{variant} ({self.preset})"
 
+    @property
+    def job_name(self) -> str:
+        return job_name(self.problem, self.method, self.preset)
+
 
 @dataclass
 class CellData:
@@ -115,12 +128,12 @@ class CellData:
         if not self.notes:
             return [None] * len(self.key.seeds)
         return [
-            json.dumps({k: _plain(v[run]) for k, v in self.notes.items()})
+            json.dumps({k: _json_number(v[run]) for k, v in self.notes.items()})
             for run in range(len(self.key.seeds))
         ]
 
 
-def _plain(value) -> float | None:
+def _json_number(value) -> float | None:
     value = float(value)
     return None if np.isnan(value) else value
 
@@ -208,9 +221,7 @@ class Store:
     def _check_version(self, read_only: bool) -> None:
         version = self._version()
         if version == 1 and not read_only:
-            self.con.begin()
-            self.con.execute(_MIGRATE_FROM_1)
-            self.con.commit()
+            self._migrate_from_1()
             self.migrated_from, version = 1, SCHEMA_VERSION
         if version == 1:
             raise StoreError(
@@ -223,6 +234,23 @@ class Store:
                 f"results store {str(self.file)!r} has schema version {version}; this dtguided "
                 f"reads version {SCHEMA_VERSION} (a newer dtguided wrote it?)"
             )
+
+    def _migrate_from_1(self) -> None:
+        self.con.begin()
+        try:
+            self.con.execute(_MIGRATE_FROM_1)
+            self.con.commit()
+        except duckdb.Error as error:
+            self.con.rollback()
+            raise StoreError(
+                f"results store {str(self.file)!r} could not be migrated: {error}"
+            ) from error
+
+    @property
+    def resumable(self) -> bool:
+        """False for a store migrated from schema 1: its cell keys describe the old code."""
+        row = self.con.execute("SELECT value FROM meta WHERE key = 'migrated_from'").fetchone()
+        return row is None
 
     def close(self) -> None:
         self.con.close()

@@ -20,7 +20,7 @@ from dtguided.algos.methods.ppo import PPO
 from dtguided.algos.networks import Params, actor_logits, init_actor_critic
 from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import check_preset
-from dtguided.algos.train import train_from
+from dtguided.algos.train import TrainingError, train_from
 from dtguided.envs.cartpole import CartPole, CartPoleParams
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility, stateless
@@ -91,7 +91,7 @@ def cartpole_expert(env: CartPole, config: PPOConfig) -> Params:
     """A PPO whose greedy policy balances the pole for the whole episode, cached on disk.
 
     Trains PPO on ``EXPERT_SEEDS`` and keeps the first run whose greedy policy scores the
-    maximum on 20 evaluation episodes; raises RuntimeError if none does.
+    maximum on 20 evaluation episodes; raises TrainingError if none does.
     """
     params = env.default_params()
     recipe = {
@@ -112,7 +112,7 @@ def cartpole_expert(env: CartPole, config: PPOConfig) -> Params:
         if _scores_maximum(env, candidate, run):
             _save(path, candidate)
             return candidate
-    raise RuntimeError(
+    raise TrainingError(
         f"il-ppo: no PPO expert reached the maximum return {params.max_steps} on cart pole "
         f"after {EXPERT_EPISODES} episodes (seeds {EXPERT_SEEDS})"
     )

@@ -33,6 +33,12 @@ class Variants:
     grid: tuple[int, ...]  # the full grid's variants
     quick: tuple[int, ...]  # the quick grid's variants
 
+    def __post_init__(self) -> None:
+        if not self.flag.startswith("--"):
+            raise ValueError(f"a variant flag starts with '--', got {self.flag!r}")
+        for variant in (self.default, *self.grid, *self.quick):
+            self.check(variant)
+
     def check(self, variant: int) -> int:
         if not self.low <= variant <= self.high:
             raise ValueError(f"{self.name} must be in {self.low}..{self.high}, got {variant}")
@@ -93,7 +99,7 @@ class Problem:
         """One run of ``method`` per (variant, seed), variant-major, in one env shared by the
         variants (``env``, or the problem's env for ``variants``)."""
         variants = tuple(self.check_variant(v) for v in variants)
-        env = env or self.env(variants)
+        env = self.env(variants) if env is None else env
         per_run = tuple(v for v in variants for _ in seeds)
         all_seeds = tuple(s for _ in variants for s in seeds)
         params = tuple(self.params(env, v, s) for v, s in zip(per_run, all_seeds, strict=True))
@@ -105,6 +111,27 @@ class Problem:
 
 
 _PROBLEMS: dict[str, Problem] = {}
+#: ``dtguided train``'s own options, which no problem's variant flag may take.
+RESERVED_FLAGS = frozenset(
+    [
+        "--env",
+        "--variant",
+        "--agent",
+        "--seeds",
+        "--first-seed",
+        "--episodes",
+        "--preset",
+        "--temperature",
+        "--prior",
+        "--schedule",
+        "--decay-steps",
+        "--constant-weight",
+        "--dt-action",
+        "--out",
+        "--help",
+        "--plugin",
+    ]
+)
 
 
 def register_problem(problem: Problem) -> Problem:
@@ -114,6 +141,15 @@ def register_problem(problem: Problem) -> Problem:
             raise ValueError(f"a problem needs the attribute {attribute!r}")
     if problem.name in _PROBLEMS and type(_PROBLEMS[problem.name]) is not type(problem):
         raise ValueError(f"a problem named {problem.name!r} is already registered")
+    flag = problem.variants.flag if problem.variants is not None else None
+    taken = {
+        other.variants.flag: other.name
+        for other in _PROBLEMS.values()
+        if other.variants is not None and other.name != problem.name
+    }
+    if flag in taken or flag in RESERVED_FLAGS:
+        owner = taken.get(flag, "dtguided train")
+        raise ValueError(f"problem {problem.name!r}: the flag {flag} is taken by {owner}")
     _PROBLEMS[problem.name] = problem
     return problem
 
@@ -124,7 +160,10 @@ def problem_names() -> tuple[str, ...]:
 
 def get_problem(name: str) -> Problem:
     if name not in _PROBLEMS:
-        raise ValueError(f"unknown problem {name!r}; expected one of {', '.join(_PROBLEMS)}")
+        raise ValueError(
+            f"unknown problem {name!r}; expected one of {', '.join(_PROBLEMS)} (a problem of "
+            "your own: register it in a module loaded with --plugin)"
+        )
     return _PROBLEMS[name]
 
 

@@ -1,12 +1,28 @@
-"""DT-guided PPO (paper §3.3): the network's logits plus ``w * log p_DT``, w decaying to 0."""
+"""DT-guided PPO (paper §3.3): the network's logits plus ``w * log p_DT``, w decaying to 0.
+
+How the guidance term enters PPO's update (``update_guidance``, ``docs/method.md``):
+
+- ``stored``: ``w * log p_DT`` as collected is added again at update time, so the PPO ratio
+  measures only the network's change (1 before the first step);
+- ``current`` (the authors' code): ``log p_DT`` is stored and multiplied by the w in force
+  when each minibatch is evaluated; the old log-probs stay as collected, so the ratio also
+  carries the prior's change of weight;
+- ``consistent``: the current w as in ``current``, with the old log-probs recomputed at that w
+  (the ratio is 1 again): it separates the lower w in the gradient from the ratio's offset.
+
+``distillation`` adds that coefficient times ``KL(pi_fused || pi_net)`` to the loss.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
+
+import jax.numpy as jnp
 
 from dtguided.algos.method import Decision, Method, Source, register_method
 from dtguided.algos.networks import actor_logits
-from dtguided.algos.ppo import PPOConfig
+from dtguided.algos.ppo import PPOConfig, update
 from dtguided.algos.presets import check_preset, learner_ppo
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
@@ -30,19 +46,48 @@ class DTGuidedPPO(Method):
     prior: Prior = field(default_factory=Prior)
     schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    update_guidance: Literal["stored", "current", "consistent"] = "stored"
+    distillation: float = 0.0
 
     def __post_init__(self) -> None:
         if self.utility is None:
             raise ValueError("method 'dt-ppo' needs a utility")
+        if self.update_guidance not in ("stored", "current", "consistent"):
+            raise ValueError(
+                f"unknown update_guidance {self.update_guidance!r}; "
+                "expected stored, current or consistent"
+            )
+        if self.distillation < 0:
+            raise ValueError(f"distillation must be >= 0, got {self.distillation}")
 
     def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
         weight = self.schedule.weight(env_steps, minibatches)
-        guidance = guidance_term(weight, self.prior.log_prob(utilities))
-        return Decision(fuse(actor_logits(params, obs), guidance), guidance, weight)
+        log_prior = self.prior.log_prob(utilities)
+        guidance = guidance_term(weight, log_prior)
+        stored = guidance if self.update_guidance == "stored" else log_prior
+        return Decision(fuse(actor_logits(params, obs), guidance), stored, weight)
+
+    def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
+        batch = self.batch(learner, rollout, last_obs)
+        if self.update_guidance == "stored":
+            return update(learner, batch, key, self.ppo, distillation=self.distillation)
+        shape = (self.ppo.n_epochs, self.ppo.n_steps // self.ppo.batch_size)
+        calls = minibatches + jnp.arange(shape[0] * shape[1], dtype=jnp.int32)
+        weights = jnp.broadcast_to(self.schedule.weight(env_steps, calls), calls.shape)
+        weights = weights.reshape(shape)
+        consistent = self.update_guidance == "consistent"
+        return update(learner, batch, key, self.ppo, weights, consistent, self.distillation)
 
     @classmethod
     def configure(cls, problem: Source, preset: str) -> DTGuidedPPO:
         knowledge = problem.knowledge(preset)
         original = check_preset(preset) == "original-code"
         schedule = per_call(1e-4) if original else linear(10_000)
-        return cls(knowledge.utility, knowledge.fusion_prior, schedule, learner_ppo(preset))
+        update_guidance = "current" if original else "stored"
+        return cls(
+            knowledge.utility,
+            knowledge.fusion_prior,
+            schedule,
+            learner_ppo(preset),
+            update_guidance,
+        )

@@ -26,7 +26,9 @@ class SEPPO(PPO):
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(n_epochs=SE_EPOCHS))
     fper: FPERConfig = field(default_factory=FPERConfig)
 
-    def update(self, learner, batch, key):
+    def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
+        del env_steps, minibatches
+        batch = self.batch(learner, rollout, last_obs)
         return fper_update(learner, batch, key, self.ppo, self.fper)
 
     @classmethod

@@ -20,7 +20,7 @@ class TLPPO(PPO):
     label = "TL PPO"
     colour = "tab:brown"
     hatch = "/"
-    summary = "PPO pretrained on a smaller variant of the problem (the 3x3 maze), then continued"
+    summary = "PPO pretrained on the problem's pretraining variant (a smaller one), then continued"
 
     pretrain_episodes: int = PRETRAIN_EPISODES
 

@@ -1,0 +1,121 @@
+"""The withdrawal study: how DT-guided PPO's update uses the guidance term, and what that does
+when the guidance weight reaches 0 (``python -m dtguided.experiments.withdrawal``).
+
+Each *variant* is DT-guided PPO as a preset configures it, with its update changed
+(``update_guidance``, ``distillation``). For each it records the learning curve, the withdrawal
+dip, and the *network alone* (w = 0, no learning) evaluated on fresh episodes after the first
+``checkpoint`` episodes of training: whether the network has taken over the prior's behaviour.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from dtguided.algos.method import configure
+from dtguided.algos.methods.ppo import PPO
+from dtguided.algos.train import TrainResult, train, train_from
+from dtguided.analysis.statistics import bootstrap_dip, bootstrap_mean
+from dtguided.problems.problem import get_problem
+
+#: Evaluation runs draw their episodes from seeds this far from the training seeds.
+EVALUATION_SEED_OFFSET = 1_000_000
+
+
+@dataclass(frozen=True)
+class NetworkAlone(PPO):
+    """The network's own policy, frozen: what a run would do with w = 0 and no more learning."""
+
+    name = "network-alone"
+    label = "network alone"
+    learns = False
+
+
+#: DT-guided PPO's update variants, and plain PPO (``None``) as the baseline of the gains.
+VARIANTS = {
+    "ppo": None,
+    "stored": {"update_guidance": "stored"},
+    "current": {"update_guidance": "current"},
+    "consistent": {"update_guidance": "consistent"},
+    "stored+distillation": {"update_guidance": "stored", "distillation": 1.0},
+}
+
+
+#: The early-phase windows whose gains are reported (the paper never defines its own).
+WINDOWS = (50, 100, 150)
+
+
+def variant_runs(problem_name: str, preset: str, variant: str, seeds, episodes, size):
+    problem = get_problem(problem_name)
+    changes = VARIANTS[variant]
+    if changes is None:
+        method = configure("ppo", problem, preset)
+    else:
+        method = replace(configure("dt-ppo", problem, preset), **changes)
+    return problem.runs(method, seeds, episodes, (size,))
+
+
+def network_alone(runs, result: TrainResult, episodes: int) -> np.ndarray:
+    """Each run's network, frozen, on ``episodes`` fresh episodes: mean return per run."""
+    seeds = tuple(s + EVALUATION_SEED_OFFSET for s in runs.seeds)
+    evaluation = replace(runs, method=NetworkAlone(runs.method.ppo), seeds=seeds, episodes=episodes)
+    return train_from(evaluation, result.learners).returns.mean(axis=1)
+
+
+def study(args: argparse.Namespace, variant: str) -> dict:
+    seeds = range(args.seeds)
+    runs = variant_runs(args.problem, args.preset, variant, seeds, args.episodes, args.variant)
+    start = time.perf_counter()
+    full = train(runs)
+    record = {
+        "variant": variant,
+        "curve": full.returns.mean(axis=0).tolist(),
+        "weights": full.guidance_weights.mean(axis=0).tolist(),
+        "mean": vars(bootstrap_mean(full.returns.mean(axis=1))),
+        "dip": vars(bootstrap_dip(full.returns, full.guidance_weights)),
+        "window_means": {w: full.returns[:, :w].mean(axis=1).tolist() for w in WINDOWS},
+        "network_alone": {},
+    }
+    for checkpoint in args.checkpoints if VARIANTS[variant] is not None else ():
+        partial = train(replace(runs, episodes=checkpoint))
+        alone = network_alone(runs, partial, args.evaluation_episodes)
+        record["network_alone"][checkpoint] = vars(bootstrap_mean(alone))
+    record["seconds"] = time.perf_counter() - start
+    return record
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dtguided.experiments.withdrawal")
+    parser.add_argument("--problem", default="cartpole")
+    parser.add_argument("--variant", type=int, default=None, help="the problem's variant")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--seeds", type=int, default=100)
+    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--checkpoints", default="40,80,120,160,200")
+    parser.add_argument("--evaluation-episodes", type=int, default=10)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    args.checkpoints = [int(c) for c in args.checkpoints.split(",") if c]
+    args.out.mkdir(parents=True, exist_ok=True)
+    for variant in args.variants.split(","):
+        record = study(args, variant)
+        name = f"{args.problem}{args.variant or ''}-{args.preset}-{variant}.json"
+        (args.out / name).write_text(json.dumps({**vars(args), **record}, default=str))
+        print(
+            f"{variant}: mean {record['mean']['mean']:.2f}, dip {record['dip']['mean']:.2f} "
+            f"[{record['dip']['low']:.2f}, {record['dip']['high']:.2f}], network alone "
+            + ", ".join(f"{k}: {v['mean']:.1f}" for k, v in record["network_alone"].items())
+            + f" ({record['seconds']:.0f} s)",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
