@@ -41,10 +41,8 @@ def _reference(preset: str) -> pd.DataFrame:
     return frame.sort_values(KEYS).reset_index(drop=True)
 
 
-def _grid(tmp_path: Path, preset: str, methods=None) -> pd.DataFrame:
-    spec = GridSpec(
-        seeds=(0, 1, 2), episodes=30, problems=PROBLEMS, methods=methods, presets=(preset,)
-    )
+def _grid(tmp_path: Path, preset: str) -> pd.DataFrame:
+    spec = GridSpec(seeds=(0, 1, 2), episodes=30, problems=PROBLEMS, presets=(preset,))
     with Store(tmp_path) as store:
         run_grid(spec, store)
         frame = store.episodes().drop(columns="wall_time")
@@ -73,10 +71,14 @@ def test_paper_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch):
 def test_original_code_records_are_bitwise_the_reference(tmp_path, monkeypatch):
     monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
     reference = _reference("original-code")
-    others = ("dt", "ppo", "tl-ppo", "se-ppo", "il-ppo")
-    ours = _grid(tmp_path, "original-code", others)
-    _assert_same(ours, reference[reference["method"] != "dt-ppo"].reset_index(drop=True))
+    ours = _grid(tmp_path, "original-code")
+    unchanged = ours["method"] != "dt-ppo"
+    _assert_same(
+        ours[unchanged].reset_index(drop=True),
+        reference[reference["method"] != "dt-ppo"].reset_index(drop=True),
+    )
     guided = reference[reference["method"] == "dt-ppo"]
+    assert not ours.loc[~unchanged, "return"].equals(guided["return"])  # the deliberate change
     for name, variants in PROBLEMS.items():
         problem = get_problem(name)
         method = replace(configure("dt-ppo", problem, "original-code"), update_guidance="stored")

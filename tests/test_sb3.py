@@ -15,7 +15,7 @@ from stable_baselines3.common.monitor import Monitor
 import dtguided  # noqa: F401 (registers the ids)
 from dtguided.algos import train
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.guidance import constant, linear
+from dtguided.guidance import constant, linear, per_call
 from dtguided.integrations.sb3 import DTGuidedPPO, EpisodeReturns, batched
 from dtguided.problems import cartpole_utility, maze_utility
 
@@ -63,6 +63,48 @@ def test_stored_guidance_gives_ratio_one_before_training():
             batch.observations, batch.actions.long().flatten()
         )
         torch.testing.assert_close(log_prob, batch.old_log_prob, atol=1e-5, rtol=0)
+
+
+def _collected(update_guidance: str, schedule):
+    model = DTGuidedPPO(
+        "MlpPolicy",
+        _cartpole(),
+        utility=batched(cartpole_utility),
+        guidance=schedule,
+        update_guidance=update_guidance,
+        n_steps=128,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+    )
+    _, callback = model._setup_learn(128, None)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=128)
+    return model
+
+
+def test_current_guidance_weighs_the_stored_log_prior_at_each_minibatch():
+    """``current`` stores log p_DT; a constant w gives the stored term's ratio of 1, and the
+    authors' per-call w evaluates minibatch k with w = 1 - 1e-4 (env steps + k)."""
+    constant_w = _collected("current", constant(0.6))
+    for batch in constant_w.rollout_buffer.get(64):
+        _, log_prob, _ = constant_w.policy.evaluate_actions(
+            batch.observations, batch.actions.long().flatten()
+        )
+        torch.testing.assert_close(log_prob, batch.old_log_prob, atol=1e-5, rtol=0)
+    model = _collected("current", per_call(1e-4))
+    stored = torch.as_tensor(model.rollout_buffer.guidance)
+    assert torch.all(stored <= 0) and torch.allclose(stored.exp().sum(-1), torch.ones(1))
+    policy = model.policy
+    for k, batch in enumerate(model.rollout_buffer.get(64)):
+        obs, actions = batch.observations, batch.actions.long().flatten()
+        w = 1 - 1e-4 * (model.num_timesteps + k)
+        raw = obs[:, :4]
+        latent_pi, _ = policy._latents(raw)
+        logits = policy.action_net(latent_pi) + w * obs[:, 4:]
+        expected = torch.log_softmax(logits, -1).gather(1, actions[:, None])[:, 0]
+        _, log_prob, _ = policy.evaluate_actions(obs, actions)
+        torch.testing.assert_close(log_prob, expected)
+    assert policy.minibatches == 2
 
 
 def test_utility_of_the_wrong_shape_is_named():

@@ -336,7 +336,7 @@ def test_the_process_pool_keeps_the_other_jobs_when_one_fails(tmp_path):
     good = Job("cartpole", "dt", "paper", (None,), (None,), (0,), 2)
     bad = Job("cartpole", "dt", "paper", (None,), (None,), (1,), 2, (str(tmp_path / "gone.py"),))
     finished = []
-    with pytest.raises(GridJobError, match=r"1 job\(s\) failed: dt on cartpole .* gone\.py"):
+    with pytest.raises(GridJobError, match=r"1 job\(s\) failed: dt on cartpole .*gone\.py"):
         for cells in ProcessExecutor(1).run([bad, good], None):
             finished += cells
     assert [cell.key.seeds for cell in finished] == [(0,)]

@@ -28,6 +28,9 @@ def test_withdrawal_dip_by_hand():
     assert withdrawal_dip(rising, np.zeros_like(rising)) == 0.0
     estimate = bootstrap_dip(returns, weights, window=1, resamples=50)
     assert estimate.mean == estimate.low == estimate.high == 15.0  # identical runs
+    noisy = np.random.default_rng(0).normal(0.0, 5.0, (40, 60)) + np.arange(60.0)
+    estimate = bootstrap_dip(noisy, np.zeros_like(noisy), window=10)
+    assert estimate.low <= estimate.mean <= estimate.high  # the resampling bias taken out
 
 
 def _minibatch(seed: int = 0) -> tuple[dict, Batch]:

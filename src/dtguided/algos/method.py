@@ -182,7 +182,8 @@ def register_method(method: type[Method]) -> type[Method]:
     if not is_dataclass(method) or "ppo" not in {f.name for f in fields(method)}:
         raise ValueError(f"method {shown!r} must be a dataclass with a 'ppo' field")
     for role in ("decide", "configure"):
-        if getattr(method, role) is getattr(Method, role):
+        owners = (k for k in method.__mro__ if issubclass(k, Method) and k is not Method)
+        if not any(role in owner.__dict__ for owner in owners):
             raise ValueError(f"method {shown!r} must define its {role!r}")
     if method.name in _METHODS and _METHODS[method.name] is not method:
         raise ValueError(f"a method named {method.name!r} is already registered")

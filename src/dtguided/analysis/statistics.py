@@ -108,13 +108,21 @@ def bootstrap_dip(
     resamples: int = 1000,
     seed: int = 0,
 ) -> Estimate:
-    """:func:`withdrawal_dip` with a percentile-bootstrap interval over runs."""
+    """:func:`withdrawal_dip` with a bias-corrected percentile-bootstrap interval over runs.
+
+    The dip is a maximum over a noisy curve, and a resampled curve is noisier still, so the
+    resampled dips sit above the estimate by a bias; the percentile interval is shifted down by
+    that bias (the resamples' mean minus the estimate), and clipped at 0.
+    """
     rng = np.random.default_rng(seed)
     runs = returns.shape[0]
-    samples = [
-        withdrawal_dip(returns[index], guidance_weights[index], window)
-        for index in rng.integers(0, runs, (resamples, runs))
-    ]
+    estimate = withdrawal_dip(returns, guidance_weights, window)
+    samples = np.array(
+        [
+            withdrawal_dip(returns[index], guidance_weights[index], window)
+            for index in rng.integers(0, runs, (resamples, runs))
+        ]
+    )
     tail = (1.0 - confidence) / 2.0
-    low, high = np.quantile(samples, [tail, 1.0 - tail])
-    return Estimate(withdrawal_dip(returns, guidance_weights, window), float(low), float(high))
+    low, high = np.quantile(samples, [tail, 1.0 - tail]) - (samples.mean() - estimate)
+    return Estimate(estimate, float(max(low, 0.0)), float(max(high, 0.0)))

@@ -67,7 +67,9 @@ def network_alone(runs, result: TrainResult, episodes: int) -> np.ndarray:
     return train_from(evaluation, result.learners).returns.mean(axis=1)
 
 
-def study(args: argparse.Namespace, variant: str) -> dict:
+def study(args: argparse.Namespace, variant: str) -> tuple[dict, dict]:
+    """The variant's record (JSON-able) and its per-run arrays (returns, guidance weights,
+    network-alone means per checkpoint)."""
     seeds = range(args.seeds)
     runs = variant_runs(args.problem, args.preset, variant, seeds, args.episodes, args.variant)
     start = time.perf_counter()
@@ -81,12 +83,86 @@ def study(args: argparse.Namespace, variant: str) -> dict:
         "window_means": {w: full.returns[:, :w].mean(axis=1).tolist() for w in WINDOWS},
         "network_alone": {},
     }
+    arrays = {"returns": full.returns, "guidance_weights": full.guidance_weights}
     for checkpoint in args.checkpoints if VARIANTS[variant] is not None else ():
         partial = train(replace(runs, episodes=checkpoint))
         alone = network_alone(runs, partial, args.evaluation_episodes)
         record["network_alone"][checkpoint] = vars(bootstrap_mean(alone))
+        arrays[f"network_alone_{checkpoint}"] = alone
     record["seconds"] = time.perf_counter() - start
-    return record
+    return record, arrays
+
+
+def summarise(folder: Path, baseline: str = "ppo") -> str:
+    """A markdown summary of the study's records in ``folder``, and a figure of the curves
+    (``withdrawal-{problem}-{preset}.png``) per problem and preset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dtguided.analysis.statistics import moving_mean, paired_relative_gain
+
+    records = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    lines = []
+    settings = sorted({(r["problem"], r.get("size") or 0, r["preset"]) for r in records})
+    for problem, size, preset in settings:
+        group = {
+            r["variant"]: r
+            for r in records
+            if (r["problem"], r.get("size") or 0, r["preset"]) == (problem, size, preset)
+        }
+        worst = get_problem(problem).return_range[0]
+        shown = get_problem(problem).cell_name(size or None)
+        lines += [f"### {shown}, {preset} preset", ""]
+        lines.append(
+            "| variant | "
+            + " | ".join(f"ep. {e}" for e in range(0, 240, 20))
+            + " | mean [95% CI] | dip [95% CI] | network alone after "
+            + ", ".join(str(c) for c in next(iter(group.values()))["checkpoints"])
+            + " episodes | gain, first "
+            + " / ".join(str(w) for w in WINDOWS)
+            + " |"
+        )
+        lines.append("|---" * 17 + "|")
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for name, r in group.items():
+            curve = np.asarray(r["curve"])
+            means = [f"{curve[e : e + 20].mean():.0f}" for e in range(0, 240, 20)]
+            alone = ", ".join(f"{v['mean']:.0f}" for v in r["network_alone"].values()) or "-"
+            gains = "-"
+            if baseline in group and name != baseline:
+                gains = " / ".join(
+                    _pct(
+                        paired_relative_gain(
+                            np.asarray(r["window_means"][str(w)]),
+                            np.asarray(group[baseline]["window_means"][str(w)]),
+                            worst,
+                        )
+                    )
+                    for w in WINDOWS
+                )
+            m, d = r["mean"], r["dip"]
+            lines.append(
+                f"| {name} | "
+                + " | ".join(means)
+                + f" | {m['mean']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
+                + f" | {d['mean']:.1f} [{d['low']:.1f}, {d['high']:.1f}] | {alone} | {gains} |"
+            )
+            ax.plot(moving_mean(curve, 10), label=name)
+        ax.set_xlabel("Training episode")
+        ax.set_ylabel("Return (mean over seeds, 10-episode moving mean)")
+        ax.set_title(f"{shown} ({preset}): DT-guided PPO's update variants")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        fig.savefig(folder / f"withdrawal-{shown}-{preset}.png", dpi=130, bbox_inches="tight")
+        plt.close(fig)
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _pct(estimate) -> str:
+    return f"{estimate.mean:+.0%} [{estimate.low:+.0%}, {estimate.high:+.0%}]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,13 +176,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoints", default="40,80,120,160,200")
     parser.add_argument("--evaluation-episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument(
+        "--summarise", action="store_true", help="only summarise the records already in --out"
+    )
     args = parser.parse_args(argv)
+    if args.summarise:
+        print(summarise(args.out))
+        return 0
     args.checkpoints = [int(c) for c in args.checkpoints.split(",") if c]
     args.out.mkdir(parents=True, exist_ok=True)
     for variant in args.variants.split(","):
-        record = study(args, variant)
+        record, arrays = study(args, variant)
         name = f"{args.problem}{args.variant or ''}-{args.preset}-{variant}.json"
-        (args.out / name).write_text(json.dumps({**vars(args), **record}, default=str))
+        info = {**vars(args), "size": args.variant, **record}
+        (args.out / name).write_text(json.dumps(info, default=str))
+        np.savez_compressed((args.out / name).with_suffix(".npz"), **arrays)
         print(
             f"{variant}: mean {record['mean']['mean']:.2f}, dip {record['dip']['mean']:.2f} "
             f"[{record['dip']['low']:.2f}, {record['dip']['high']:.2f}], network alone "

@@ -16,7 +16,6 @@ Needs the optional extra ``dtguided[sb3]`` (install ``torch==2.13.0`` first on C
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
@@ -68,13 +67,24 @@ class batched:
 
 @dataclass
 class Guide:
-    """Utility, prior and schedule: the guidance term for a batch of observations."""
+    """Utility, prior and schedule: the guidance term for a batch of observations.
+
+    ``update_guidance`` as DT-guided PPO's in the JAX engine: ``stored`` keeps ``w * log p_DT``
+    as collected; ``current`` (the authors' code) keeps ``log p_DT`` and weighs it at training
+    time with the w of that minibatch. (``consistent`` is the JAX engine's only.)
+    """
 
     utility: BatchUtility
     prior: Prior
     schedule: GuidanceSchedule
+    update_guidance: str = "stored"
 
     def __post_init__(self) -> None:
+        if self.update_guidance not in ("stored", "current"):
+            raise ValueError(
+                f"update_guidance {self.update_guidance!r} is not available with SB3; "
+                "expected stored or current"
+            )
         self._log_prob: Any = None
 
     def __getstate__(self) -> dict:
@@ -83,9 +93,8 @@ class Guide:
     def weight(self, env_steps: int, minibatches: int) -> float:
         return float(self.schedule.weight(env_steps, minibatches))
 
-    def term(self, obs: np.ndarray, num_actions: int, env_steps: int, minibatches: int):
-        """``w * log p_DT`` for ``obs [B, ...]`` as a float32 ``[B, num_actions]`` array."""
-        w = self.weight(env_steps, minibatches)
+    def log_prior(self, obs: np.ndarray, num_actions: int) -> np.ndarray:
+        """``log p_DT`` of ``obs [B, ...]``, float32 ``[B, num_actions]`` (the utility checked)."""
         u = np.asarray(self.utility(obs), dtype=np.float32)
         name = getattr(self.utility, "__name__", repr(self.utility))
         if u.shape != (obs.shape[0], num_actions):
@@ -96,11 +105,22 @@ class Guide:
         if not np.all(np.isfinite(u)):
             bad = obs[~np.all(np.isfinite(u), axis=-1)][0]
             raise ValueError(f"utility {name!r} returned non-finite values on observation {bad}")
-        if w == 0.0:
-            return np.zeros_like(u)
         if self._log_prob is None:
             self._log_prob = jax.jit(self.prior.log_prob)
-        return guidance_term(np.float32(w), np.asarray(self._log_prob(u))).astype(np.float32)
+        return np.asarray(self._log_prob(u), dtype=np.float32)
+
+    def terms(self, obs: np.ndarray, num_actions: int, env_steps: int, minibatches: int):
+        """(the term to act with, ``w * log p_DT``; the term to store with the transition)."""
+        w = np.float32(self.weight(env_steps, minibatches))
+        log_prior = self.log_prior(obs, num_actions)
+        acting = guidance_term(w, log_prior).astype(np.float32)
+        return acting, acting if self.update_guidance == "stored" else log_prior
+
+    def at_update(self, stored: th.Tensor, env_steps: int, minibatches: int) -> th.Tensor:
+        """The term a training minibatch is evaluated with."""
+        if self.update_guidance == "stored":
+            return stored
+        return guidance_term(self.weight(env_steps, minibatches), stored)
 
 
 class DTGuidedPolicy(ActorCriticPolicy):
@@ -126,15 +146,18 @@ class DTGuidedPolicy(ActorCriticPolicy):
         raw = self.observation_space.shape[0]
         actions = int(self.action_space.n)
         if obs.shape[-1] == raw + actions:
-            return obs[..., :raw], obs[..., raw:].float()
+            stored = obs[..., raw:].float()
+            if self.guide is not None:
+                stored = self.guide.at_update(stored, self.env_steps, self.minibatches)
+            return obs[..., :raw], stored
         if self.guide is None:
-            guidance = np.zeros((obs.shape[0], actions), dtype=np.float32)
+            acting = stored = np.zeros((obs.shape[0], actions), dtype=np.float32)
         else:
-            guidance = self.guide.term(
+            acting, stored = self.guide.terms(
                 obs.detach().cpu().numpy(), actions, self.env_steps, self.minibatches
             )
-        self.last_guidance = guidance
-        return obs, th.as_tensor(guidance, device=obs.device)
+        self.last_guidance = stored
+        return obs, th.as_tensor(acting, device=obs.device)
 
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
@@ -159,7 +182,9 @@ class DTGuidedPolicy(ActorCriticPolicy):
         return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob
 
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor):
+        """One training minibatch (SB3's PPO calls this once per minibatch: counted here)."""
         obs, guidance = self._split(obs)
+        self.minibatches += 1
         latent_pi, latent_vf = self._latents(obs)
         distribution = self._distribution(latent_pi, guidance)
         return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
@@ -226,13 +251,16 @@ class DTGuidedPPO(PPO):
         temperature: float = 0.5,
         guidance: GuidanceSchedule | None = None,
         prior: str = "softmax",
+        update_guidance: str = "stored",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
         self.guide = (
             None
             if utility is None
-            else Guide(utility, Prior(prior, temperature), guidance or linear(10_000))
+            else Guide(
+                utility, Prior(prior, temperature), guidance or linear(10_000), update_guidance
+            )
         )
         self.guide_minibatches = 0
         super().__init__(
@@ -262,9 +290,7 @@ class DTGuidedPPO(PPO):
 
     def train(self) -> None:
         super().train()
-        samples = self.rollout_buffer.buffer_size * self.rollout_buffer.n_envs
-        self.guide_minibatches += self.n_epochs * math.ceil(samples / self.batch_size)
-        self.policy.minibatches = self.guide_minibatches
+        self.guide_minibatches = self.policy.minibatches
 
     @property
     def guidance_weight(self) -> float:
