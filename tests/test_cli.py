@@ -27,6 +27,8 @@ from dtguided.cli import main
         (["--constant-weight", "0.5"], "--constant-weight applies to --schedule constant"),
         (["--agent", "ppo", "--temperature", "2"], "--temperature does not apply to ppo"),
         (["--agent", "dt", "--schedule", "constant"], "--schedule does not apply to dt"),
+        (["--agent", "ppo", "--distillation", "1"], "--distillation does not apply to ppo"),
+        (["--distillation", "-1"], "must be >= 0, got -1.0"),
         (["--env", "cartpole", "--maze-size", "4"], "--maze-size is for --env maze"),
         (["--env", "cartpole", "--agent", "tl-ppo"], "tl-ppo has no smaller variant"),
         (["--env", "maze", "--maze-size", "2", "--agent", "tl-ppo"], "for maze 2"),

@@ -33,6 +33,7 @@ _positive_int = _bounded(int, lambda v: v >= 1, ">= 1")
 _nonnegative_int = _bounded(int, lambda v: v >= 0, ">= 0")
 _temperature = _bounded(float, lambda v: v > 0, "> 0")
 _unit_weight = _bounded(float, lambda v: 0 <= v <= 1, "in [0, 1]")
+_nonnegative_float = _bounded(float, lambda v: v >= 0, ">= 0")
 
 
 def _variant_of(problem: Problem) -> Callable[[str], int]:
@@ -164,6 +165,18 @@ def _add_guidance_options(train) -> None:
         type=_unit_weight,
         metavar="W",
         help="the guidance weight of --schedule constant, in [0, 1] (default 1)",
+    )
+    train.add_argument(
+        "--update-guidance",
+        choices=("stored", "current", "consistent"),
+        help="how DT-guided PPO's update uses the guidance term (preset: stored; original-code: "
+        "current; docs/method.md)",
+    )
+    train.add_argument(
+        "--distillation",
+        type=_nonnegative_float,
+        metavar="C",
+        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (default 0)",
     )
     train.add_argument(
         "--dt-action",
@@ -346,6 +359,8 @@ _OVERRIDES = {
     "decay_steps": "schedule",
     "constant_weight": "schedule",
     "dt_action": "dt_action",
+    "update_guidance": "update_guidance",
+    "distillation": "distillation",
 }
 
 
@@ -377,8 +392,9 @@ def _with_options(method: Method, args: argparse.Namespace) -> Method:
             value=schedule.value if args.constant_weight is None else args.constant_weight,
             decrement=schedule.decrement,
         )
-    if args.dt_action is not None:
-        changes["dt_action"] = args.dt_action
+    for option in ("dt_action", "update_guidance", "distillation"):
+        if getattr(args, option) is not None:
+            changes[option] = getattr(args, option)
     method = replace(method, **changes)
     if args.constant_weight is not None and method.schedule.kind != "constant":
         raise ValueError(

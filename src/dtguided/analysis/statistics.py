@@ -88,15 +88,17 @@ def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
 
 def withdrawal_dip(returns: np.ndarray, guidance_weights: np.ndarray, window: int = 10) -> float:
     """The *withdrawal dip* of a method's runs ``[runs, E]``: the largest drop of the mean
-    curve's ``window``-episode moving mean below its running maximum, at or after the first
-    episode whose mean guidance weight is below 1 (guidance starts to fade; from the start for
-    a method without guidance). 0 when the curve never falls below its best so far."""
+    curve's ``window``-episode moving mean below its running maximum, from the first full window
+    at or after the first episode whose mean guidance weight is below 1 (guidance starts to
+    fade; from the start for a method without guidance). Partial windows at the start are left
+    out: they are means of a few episodes, not a level the curve fell from. 0 when the curve
+    never falls below its best so far."""
     curve = moving_mean(returns.mean(axis=0), window)
     fading = np.flatnonzero(guidance_weights.mean(axis=0) < 1.0)
-    if fading.size == 0:
+    start = max(min(window, curve.size) - 1, fading[0] if fading.size else curve.size)
+    if start >= curve.size:
         return 0.0
-    start = fading[0]
-    drops = np.maximum.accumulate(curve)[start:] - curve[start:]
+    drops = np.maximum.accumulate(curve[start:]) - curve[start:]
     return float(drops.max())
 
 

@@ -103,7 +103,12 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
 
     from dtguided.analysis.statistics import moving_mean, paired_relative_gain
 
-    records = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    records = []
+    for path in sorted(folder.glob("*.json")):
+        record = json.loads(path.read_text())
+        with np.load(path.with_suffix(".npz")) as arrays:  # the dip from the runs themselves
+            record["dip"] = vars(bootstrap_dip(arrays["returns"], arrays["guidance_weights"]))
+        records.append(record)
     lines = []
     settings = sorted({(r["problem"], r.get("size") or 0, r["preset"]) for r in records})
     for problem, size, preset in settings:

@@ -127,6 +127,8 @@ RESERVED_FLAGS = frozenset(
         "--decay-steps",
         "--constant-weight",
         "--dt-action",
+        "--update-guidance",
+        "--distillation",
         "--out",
         "--help",
         "--plugin",
