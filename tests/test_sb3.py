@@ -45,27 +45,8 @@ def test_weight_zero_is_sb3s_own_policy():
     torch.testing.assert_close(ours, theirs)
 
 
-def test_stored_guidance_gives_ratio_one_before_training():
-    model = DTGuidedPPO(
-        "MlpPolicy",
-        _cartpole(),
-        utility=batched(cartpole_utility),
-        n_steps=128,
-        batch_size=64,
-        seed=0,
-        device="cpu",
-    )
-    _, callback = model._setup_learn(128, None)
-    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=128)
-    assert np.abs(model.rollout_buffer.guidance).max() > 0.1
-    for batch in model.rollout_buffer.get(64):
-        _, log_prob, _ = model.policy.evaluate_actions(
-            batch.observations, batch.actions.long().flatten()
-        )
-        torch.testing.assert_close(log_prob, batch.old_log_prob, atol=1e-5, rtol=0)
-
-
 def _collected(update_guidance: str, schedule):
+    """A model after collecting one 128-step rollout, before any training."""
     model = DTGuidedPPO(
         "MlpPolicy",
         _cartpole(),
@@ -82,15 +63,24 @@ def _collected(update_guidance: str, schedule):
     return model
 
 
-def test_current_guidance_weighs_the_stored_log_prior_at_each_minibatch():
-    """``current`` stores log p_DT; a constant w gives the stored term's ratio of 1, and the
-    authors' per-call w evaluates minibatch k with w = 1 - 1e-4 (env steps + k)."""
-    constant_w = _collected("current", constant(0.6))
-    for batch in constant_w.rollout_buffer.get(64):
-        _, log_prob, _ = constant_w.policy.evaluate_actions(
+def _assert_ratio_one(model) -> None:
+    for batch in model.rollout_buffer.get(64):
+        _, log_prob, _ = model.policy.evaluate_actions(
             batch.observations, batch.actions.long().flatten()
         )
         torch.testing.assert_close(log_prob, batch.old_log_prob, atol=1e-5, rtol=0)
+
+
+def test_stored_guidance_gives_ratio_one_before_training():
+    model = _collected("stored", linear(10_000))
+    assert np.abs(model.rollout_buffer.guidance).max() > 0.1
+    _assert_ratio_one(model)
+
+
+def test_current_guidance_weighs_the_stored_log_prior_at_each_minibatch():
+    """``current`` stores log p_DT; a constant w gives the stored term's ratio of 1, and the
+    authors' per-call w evaluates minibatch k with w = 1 - 1e-4 (env steps + k)."""
+    _assert_ratio_one(_collected("current", constant(0.6)))
     model = _collected("current", per_call(1e-4))
     stored = torch.as_tensor(model.rollout_buffer.guidance)
     assert torch.all(stored <= 0) and torch.allclose(stored.exp().sum(-1), torch.ones(1))

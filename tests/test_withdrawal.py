@@ -99,3 +99,22 @@ def test_the_authors_update_differs_from_the_stored_term():
         for mode in ("stored", "current")
     }
     assert not np.array_equal(runs["stored"].returns, runs["current"].returns)
+
+
+@pytest.mark.slow
+def test_the_study_writes_records_and_a_summary(tmp_path):
+    from dtguided.experiments.withdrawal import main
+
+    args = ["--seeds", "2", "--episodes", "12", "--checkpoints", "6"]
+    args += ["--evaluation-episodes", "2", "--variants", "ppo,stored", "--out", str(tmp_path)]
+    assert main(args) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "cartpole-paper-ppo.json",
+        "cartpole-paper-ppo.npz",
+        "cartpole-paper-stored.json",
+        "cartpole-paper-stored.npz",
+    ]
+    with np.load(tmp_path / "cartpole-paper-stored.npz") as arrays:
+        assert arrays["returns"].shape == (2, 12) and arrays["network_alone_6"].shape == (2,)
+    assert main(["--summarise", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "withdrawal-cartpole-paper.png").stat().st_size > 1000

@@ -117,24 +117,26 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
             for r in records
             if (r["problem"], r.get("size") or 0, r["preset"]) == (problem, size, preset)
         }
-        worst = get_problem(problem).return_range[0]
+        worst, best = get_problem(problem).return_range
+        digits = 0 if best - worst >= 50 else 2  # cart pole's 0..100, or the maze's -1..1
         shown = get_problem(problem).cell_name(size or None)
+        points = range(0, min(240, *(len(r["curve"]) for r in group.values())), 20)
         lines += [f"### {shown}, {preset} preset", ""]
         lines.append(
             "| variant | "
-            + " | ".join(f"ep. {e}" for e in range(0, 240, 20))
+            + " | ".join(f"ep. {e}" for e in points)
             + " | mean [95% CI] | dip [95% CI] | network alone after "
             + ", ".join(str(c) for c in next(iter(group.values()))["checkpoints"])
             + " episodes | gain, first "
             + " / ".join(str(w) for w in WINDOWS)
             + " |"
         )
-        lines.append("|---" * 17 + "|")
+        lines.append("|---" * (len(points) + 5) + "|")
         fig, ax = plt.subplots(figsize=(7, 4))
         for name, r in group.items():
             curve = np.asarray(r["curve"])
-            means = [f"{curve[e : e + 20].mean():.0f}" for e in range(0, 240, 20)]
-            alone = ", ".join(f"{v['mean']:.0f}" for v in r["network_alone"].values()) or "-"
+            means = [f"{curve[e : e + 20].mean():.{digits}f}" for e in points]
+            alone = ", ".join(f"{v['mean']:.{digits}f}" for v in r["network_alone"].values())
             gains = "-"
             if baseline in group and name != baseline:
                 gains = " / ".join(
@@ -149,10 +151,8 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
                 )
             m, d = r["mean"], r["dip"]
             lines.append(
-                f"| {name} | "
-                + " | ".join(means)
-                + f" | {m['mean']:.1f} [{m['low']:.1f}, {m['high']:.1f}]"
-                + f" | {d['mean']:.1f} [{d['low']:.1f}, {d['high']:.1f}] | {alone} | {gains} |"
+                f"| {name} | {' | '.join(means)} | {_interval(m, digits + 1)} | "
+                f"{_interval(d, digits + 1)} | {alone or '-'} | {gains} |"
             )
             ax.plot(moving_mean(curve, 10), label=name)
         ax.set_xlabel("Training episode")
@@ -164,6 +164,11 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
         plt.close(fig)
         lines.append("")
     return "\n".join(lines)
+
+
+def _interval(estimate: dict, digits: int) -> str:
+    mean, low, high = (f"{estimate[k]:.{digits}f}" for k in ("mean", "low", "high"))
+    return f"{mean} [{low}, {high}]"
 
 
 def _pct(estimate) -> str:
