@@ -33,6 +33,7 @@ _positive_int = _bounded(int, lambda v: v >= 1, ">= 1")
 _nonnegative_int = _bounded(int, lambda v: v >= 0, ">= 0")
 _temperature = _bounded(float, lambda v: v > 0, "> 0")
 _unit_weight = _bounded(float, lambda v: 0 <= v <= 1, "in [0, 1]")
+_nonnegative_float = _bounded(float, lambda v: v >= 0, ">= 0")
 
 
 def _variant_of(problem: Problem) -> Callable[[str], int]:
@@ -164,6 +165,18 @@ def _add_guidance_options(train) -> None:
         type=_unit_weight,
         metavar="W",
         help="the guidance weight of --schedule constant, in [0, 1] (default 1)",
+    )
+    train.add_argument(
+        "--update-guidance",
+        choices=("stored", "current", "consistent"),
+        help="how DT-guided PPO's update uses the guidance term (preset: stored; original-code: "
+        "current; docs/method.md)",
+    )
+    train.add_argument(
+        "--distillation",
+        type=_nonnegative_float,
+        metavar="C",
+        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (default 0)",
     )
     train.add_argument(
         "--dt-action",
@@ -346,6 +359,8 @@ _OVERRIDES = {
     "decay_steps": "schedule",
     "constant_weight": "schedule",
     "dt_action": "dt_action",
+    "update_guidance": "update_guidance",
+    "distillation": "distillation",
 }
 
 
@@ -377,9 +392,15 @@ def _with_options(method: Method, args: argparse.Namespace) -> Method:
             value=schedule.value if args.constant_weight is None else args.constant_weight,
             decrement=schedule.decrement,
         )
-    if args.dt_action is not None:
-        changes["dt_action"] = args.dt_action
-    return replace(method, **changes)
+    for option in ("dt_action", "update_guidance", "distillation"):
+        if getattr(args, option) is not None:
+            changes[option] = getattr(args, option)
+    method = replace(method, **changes)
+    if args.constant_weight is not None and method.schedule.kind != "constant":
+        raise ValueError(
+            f"--constant-weight applies to --schedule constant, not {method.schedule.kind}"
+        )
+    return method
 
 
 def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Method]:
@@ -419,6 +440,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     try:
         result = train(runs, _progress_bar(args.episodes))
+    except ValueError as error:  # a utility of the wrong shape, found before training
+        parser.error(str(error))
     except TrainingError as error:
         print(f"dtguided train: error: {error}", file=sys.stderr)
         return 1
@@ -507,7 +530,7 @@ class _GridProgress:
     def on_cell(self, key, ran: bool) -> None:
         print(f"{'stored' if ran else 'already stored'}: {key.name}", flush=True)
         self.grid.update(1)
-        bar = self.jobs.pop(f"{key.method} on {key.problem} ({key.preset})", None)
+        bar = self.jobs.pop(key.job_name, None)
         if bar is not None:
             bar.close()
 
@@ -559,6 +582,9 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     try:
         with store:
             run_grid(spec, store, executor, bars.on_cell, bars.progress)
+    except (ValueError, StoreError) as error:
+        bars.close()
+        parser.error(str(error))
     except (TrainingError, GridJobError) as error:
         print(f"dtguided reproduce: error: {error} (finished cells are kept)", file=sys.stderr)
         return 1
@@ -614,7 +640,9 @@ def _migrate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 def _load_plugins(argv: Sequence[str]) -> None:
     """Import the ``--plugin`` modules before the parser is built from the registries."""
-    early = argparse.ArgumentParser(prog="dtguided", add_help=False)
+    early = argparse.ArgumentParser(
+        prog="dtguided", usage="dtguided [--plugin MODULE] COMMAND ...", add_help=False
+    )
     early.add_argument("--plugin", action="append", default=[])
     known, _ = early.parse_known_args(argv)
     try:

@@ -75,3 +75,56 @@ def paired_relative_gain(
     tail = (1.0 - confidence) / 2.0
     low, high = np.quantile(samples, [tail, 1.0 - tail])
     return Estimate(float(gain(treated, baseline)), float(low), float(high))
+
+
+def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """The trailing ``window``-point mean of a curve ``[E]`` (shorter windows at the start)."""
+    window = max(1, min(window, values.shape[-1]))
+    cumulative = np.cumsum(np.concatenate([[0.0], values]))
+    head = cumulative[1:window] / np.arange(1, window)
+    tail = (cumulative[window:] - cumulative[:-window]) / window
+    return np.concatenate([head, tail])
+
+
+def withdrawal_dip(returns: np.ndarray, guidance_weights: np.ndarray, window: int = 10) -> float:
+    """The *withdrawal dip* of a method's runs ``[runs, E]``: the largest drop of the mean
+    curve's ``window``-episode moving mean below its running maximum, from the first full window
+    at or after the first episode whose mean guidance weight is below 1 (guidance starts to
+    fade; from the start for a method without guidance). Partial windows at the start are left
+    out: they are means of a few episodes, not a level the curve fell from. 0 when the curve
+    never falls below its best so far."""
+    curve = moving_mean(returns.mean(axis=0), window)
+    fading = np.flatnonzero(guidance_weights.mean(axis=0) < 1.0)
+    start = max(min(window, curve.size) - 1, fading[0] if fading.size else curve.size)
+    if start >= curve.size:
+        return 0.0
+    drops = np.maximum.accumulate(curve[start:]) - curve[start:]
+    return float(drops.max())
+
+
+def bootstrap_dip(
+    returns: np.ndarray,
+    guidance_weights: np.ndarray,
+    window: int = 10,
+    confidence: float = 0.95,
+    resamples: int = 1000,
+    seed: int = 0,
+) -> Estimate:
+    """:func:`withdrawal_dip` with a bias-corrected percentile-bootstrap interval over runs.
+
+    The dip is a maximum over a noisy curve, and a resampled curve is noisier still, so the
+    resampled dips sit above the estimate by a bias; the percentile interval is shifted down by
+    that bias (the resamples' mean minus the estimate), and clipped at 0.
+    """
+    rng = np.random.default_rng(seed)
+    runs = returns.shape[0]
+    estimate = withdrawal_dip(returns, guidance_weights, window)
+    samples = np.array(
+        [
+            withdrawal_dip(returns[index], guidance_weights[index], window)
+            for index in rng.integers(0, runs, (resamples, runs))
+        ]
+    )
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(samples, [tail, 1.0 - tail]) - (samples.mean() - estimate)
+    return Estimate(estimate, float(max(low, 0.0)), float(max(high, 0.0)))
