@@ -3,8 +3,8 @@ which alone writes the results store, so resume and crash safety are the same ev
 
 - :class:`InProcessExecutor` (the default): one job after another in this process.
 - :class:`ProcessExecutor`: a pool of worker processes on this machine, each pinned to one core
-  with single-threaded XLA. Small batched matmuls do not scale across threads as well as across
-  processes: on 2 cores two such workers train about 1.5x faster than one two-threaded process.
+  with single-threaded XLA: small batched matmuls scale across processes better than across
+  threads (the measured gain is in benchmarks/RESULTS.md).
   The numbers are identical either way (tested).
 - :class:`RayExecutor`: each job is a Ray task (one CPU, single-threaded XLA) on a local Ray
   instance or a cluster; failed or lost jobs are retried, then reported, and the other
