@@ -5,7 +5,8 @@ Definitions used throughout (the paper gives none):
 - a *gain* of DT-guided PPO (``paper_values.TREATMENT``) over PPO (``paper_values.BASELINE``)
   is ``(R_dt_ppo - R_ppo) / (R_ppo - R_worst)``, returns measured above the worst possible
   return of the problem (its ``return_range``: 0 on cart pole, -1 on the maze) so that a
-  percentage of a negative maze return means something;
+  percentage of a negative maze return means something; it is reported only where R_ppo is
+  clearly above R_worst (``GAIN_FLOOR``), the difference alone elsewhere;
 - intervals are 95% percentile bootstraps over seeds (10,000 resamples, seeded), paired by seed
   where two methods are compared (seed k is the same maze for every method).
 
@@ -54,6 +55,10 @@ from dtguided.experiments.store import Store
 
 PHASE = 50
 WINDOW = 10  # episodes averaged around each of the paper's read-off points
+#: A gain is reported only where the baseline's mean return is at least this share of the
+#: return range above the worst return (its 95% interval's low end): nearer, the ratio's
+#: denominator can come near 0 in the bootstrap and the interval means nothing.
+GAIN_FLOOR = 0.05
 DIP_WINDOW = 10  # episodes in the moving mean of the withdrawal dip
 RLIABLE_REPS = 1000  # probability of improvement costs a Mann-Whitney U test per resample
 
@@ -237,14 +242,28 @@ def _phase(returns: np.ndarray, initial: bool) -> np.ndarray:
     return (returns[:, :window] if initial else returns[:, -window:]).mean(axis=1)
 
 
+def _gain(treated: np.ndarray, baseline: np.ndarray, bounds) -> tuple[Estimate | None, str]:
+    """The relative gain and its text: "-" without a return range; "n/a" where the baseline's
+    mean is too close to the worst return for a ratio to mean anything (its interval's low end
+    less than ``GAIN_FLOOR`` of the return range above R_worst), where only the difference is
+    reported."""
+    if bounds is None:
+        return None, "-"
+    worst, best = bounds
+    if bootstrap_mean(baseline).low - worst < GAIN_FLOOR * (best - worst):
+        return None, "n/a"
+    gain = paired_relative_gain(treated, baseline, worst)
+    return gain, _pct(gain)
+
+
 def _pair_row(guided: Cell, base: Cell) -> tuple[list[str], list[Estimate | None]]:
-    """A pair's differences and gains in both phases; no gains (None) without R_worst."""
+    """A pair's differences and gains in both phases (None where a gain is not reported)."""
     bounds = return_range(guided.problem)
     row, gains = [guided.name], []
     for initial in (True, False):
         treated, baseline = _phase(guided.returns, initial), _phase(base.returns, initial)
-        gain = None if bounds is None else paired_relative_gain(treated, baseline, bounds[0])
-        row += [_fmt(bootstrap_mean(treated - baseline)), "-" if gain is None else _pct(gain)]
+        gain, text = _gain(treated, baseline, bounds)
+        row += [_fmt(bootstrap_mean(treated - baseline)), text]
         gains.append(gain)
     return row, gains
 
@@ -270,7 +289,9 @@ def _claims_section(cells: list[Cell], preset: str) -> Section | None:
     section = Section(f"The headline claims ({preset})")
     caption = (
         f"{treated} against {base}, paired by seed, on every cell where both ran: difference "
-        f"of returns and gain (R_{treated} - R_{base}) / (R_{base} - R_worst) [95% CI]."
+        f"of returns and gain (R_{treated} - R_{base}) / (R_{base} - R_worst) [95% CI]; "
+        f"n/a: {base}'s mean is within {GAIN_FLOOR:.0%} of the return range of R_worst (its "
+        "interval's low end), where a ratio is not reported and the difference alone is."
     )
     rows, initial, converged = [], [], []
     for guided, baseline in pairs:
@@ -278,8 +299,8 @@ def _claims_section(cells: list[Cell], preset: str) -> Section | None:
         rows.append(row)
         if first is not None:
             initial.append((first, guided.name))
-            if _large(guided):
-                converged.append((last, guided.name))
+        if last is not None and _large(guided):
+            converged.append((last, guided.name))
     section.tables.append(Table(_claims_header(), rows, caption))
     missing = [p for p in _problems([g for g, _ in pairs]) if return_range(p) is None]
     section.text += [_not_loaded(p, "gains") for p in missing]

@@ -1,0 +1,51 @@
+"""The report's rules on synthetic stores, where every number is known in advance."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dtguided.analysis.report import build
+from dtguided.experiments.store import CellData, CellKey, Store
+
+
+def _cell(method: str, returns: np.ndarray, variant: int = 5) -> CellData:
+    runs, episodes = returns.shape
+    key = CellKey("maze", variant, method, "paper", tuple(range(runs)), episodes, "{}")
+    lengths = np.ones_like(returns, dtype=int)
+    steps = np.tile(np.arange(1, episodes + 1), (runs, 1))
+    return CellData(
+        key,
+        returns,
+        lengths,
+        np.zeros_like(returns),
+        steps,
+        np.zeros_like(returns),
+        steps[:, -1],
+        np.zeros(runs),
+        1.0,
+        0.0,
+        0.0,
+        {},
+    )
+
+
+def _claims_rows(tmp_path, guided: np.ndarray, baseline: np.ndarray) -> list[list[str]]:
+    with Store(tmp_path) as store:
+        store.write_cell(_cell("dt-ppo", guided))
+        store.write_cell(_cell("ppo", baseline))
+    with Store(tmp_path, read_only=True) as store:
+        sections = build(store, tmp_path)
+    claims = next(s for s in sections if s.title.startswith("The headline claims"))
+    return claims.tables[0].rows
+
+
+def test_a_gain_is_reported_only_away_from_the_worst_return(tmp_path):
+    rng = np.random.default_rng(0)
+    near_worst = -1.0 + np.abs(rng.normal(0.0, 0.02, (20, 60)))  # PPO stuck at about -0.98
+    guided = near_worst + 0.5
+    row = _claims_rows(tmp_path / "near", guided, near_worst)[0]
+    assert row[0] == "maze5" and row[2] == row[4] == "n/a"
+    assert row[1].startswith("0.50 [")  # the difference is still there
+    healthy = np.full((20, 60), 0.0) + rng.normal(0.0, 0.01, (20, 60))  # 1.0 above R_worst
+    row = _claims_rows(tmp_path / "healthy", healthy + 0.5, healthy)[0]
+    assert row[2].startswith("+50% [") and row[4].startswith("+50% [")  # 0.5 / 1.0
