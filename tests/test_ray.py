@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import secrets
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -30,13 +31,16 @@ SPEC = GridSpec(
 )
 
 
-@contextmanager
-def ray_head(port: int, env: dict[str, str]) -> Iterator[str]:
-    """A Ray cluster of its own, ``ray start --head --block``, stopped by signalling that one
-    process (``ray stop`` would stop every Ray instance on the machine), its files in a folder
-    of its own (not the machine's /tmp/ray, where it would be Ray's "current cluster");
-    yields its address."""
-    folder = tempfile.mkdtemp(prefix="ray-")  # short: Ray's socket paths must stay < 108
+def free_port() -> int:
+    """A TCP port nobody listens on now (the OS picks it), instead of a fixed one."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _start_head(port: int, folder: str, env: dict[str, str]) -> tuple[subprocess.Popen, str]:
+    """``ray start --head --block``; returns the process and its output until it started
+    (or exited: then the output says why)."""
     head = subprocess.Popen(
         [
             RAY_CLI,
@@ -57,13 +61,32 @@ def ray_head(port: int, env: dict[str, str]) -> Iterator[str]:
         text=True,
         env=env,
     )
+    output = []
+    for line in head.stdout:  # until it has started every process (or exited)
+        output.append(line)
+        if "Ray runtime started." in line:
+            break
+    return head, "".join(output)
+
+
+@contextmanager
+def ray_head(env: dict[str, str], attempts: int = 3) -> Iterator[str]:
+    """A Ray cluster of its own on a free port, its files in a folder of its own (not the
+    machine's /tmp/ray, where it would be Ray's "current cluster"), stopped by signalling that
+    one process (``ray stop`` would stop every Ray instance on the machine). The start is
+    retried ``attempts`` times on a fresh port; the last failure's output is shown. Yields its
+    address."""
+    folder = tempfile.mkdtemp(prefix="ray-")  # short: Ray's socket paths must stay < 108
+    for _ in range(attempts):
+        port = free_port()
+        head, output = _start_head(port, folder, env)
+        if head.poll() is None:
+            break
+        head.stdout.close()
+    else:
+        shutil.rmtree(folder, ignore_errors=True)
+        pytest.fail(f"ray start --head failed {attempts} times; last output:\n{output}")
     try:
-        output = []
-        for line in head.stdout:  # until it has started every process (or exited)
-            output.append(line)
-            if "Ray runtime started." in line:
-                break
-        assert head.poll() is None, "".join(output)
         yield f"127.0.0.1:{port}"
     finally:
         head.terminate()  # it stops the processes it started, then exits
@@ -72,13 +95,26 @@ def ray_head(port: int, env: dict[str, str]) -> Iterator[str]:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def _token_env() -> dict[str, str]:
+    """Ray's token authentication (on by default): a head and its clients share a token."""
+    return {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def bystander():
+    """A Ray instance started before this module's tests, as a user's own would be: they must
+    leave it running (the last test checks)."""
+    env = _token_env()
+    with ray_head(env) as address:
+        yield address, env
+
+
 def test_grid_on_a_cluster_address_gives_the_local_numbers(tmp_path):
     """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI."""
     tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3", "--agents", "dt,ppo"]
     cli = [sys.executable, "-m", "dtguided.cli", "reproduce", *tiny]
-    # Ray's token authentication (on by default): the head and the driver share a token.
-    env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
-    with ray_head(6390, env) as address:
+    env = _token_env()
+    with ray_head(env) as address:
         subprocess.run(
             [*cli, "--executor", "ray", "--address", address, "--out", str(tmp_path / "cluster")],
             check=True,
@@ -129,3 +165,12 @@ def test_a_failing_job_is_retried_then_reported(local_ray, tmp_path):
     assert set(stored["method"]) == {"dt"} and len(stored) == 3  # cart pole and m = 3, 4
     lines = attempts.read_text().splitlines()
     assert len(lines) == 2 * 3  # two PPO jobs (cart pole, maze), each tried 1 + 2 times
+
+
+def test_an_outside_ray_instance_survives_the_ray_tests(bystander):
+    """Last in the module: every test above started and stopped Ray instances of its own."""
+    address, env = bystander
+    status = subprocess.run(
+        [RAY_CLI, "status", "--address", address], capture_output=True, text=True, env=env
+    )
+    assert status.returncode == 0, status.stdout + status.stderr
