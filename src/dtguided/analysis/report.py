@@ -126,8 +126,9 @@ def _dip_table(cells: list[Cell], problem: str, preset: str) -> Table:
         rows.append(row)
     caption = (
         f"Withdrawal dip [95% CI over seeds]: the largest drop of the mean curve's "
-        f"{DIP_WINDOW}-episode moving mean below its running maximum, from the first episode "
-        "whose mean guidance weight is below 1 (from the start for methods without guidance)."
+        f"{DIP_WINDOW}-episode moving mean below its running maximum, from the first full "
+        "window once the mean guidance weight is below 1 (from the start for methods without "
+        "guidance); bias-corrected bootstrap."
     )
     header = [_row_header(cells, problem), *(method_label(m) for m in methods)]
     return Table(header, rows, caption)
