@@ -54,18 +54,16 @@ def test_output_folder_that_is_a_file(capsys, tmp_path):
     assert target.read_text() == "x"
 
 
-def test_help_texts_are_formatted():
+def test_help_texts_are_formatted(capsys):
     """argparse %-formats help strings but not descriptions: a literal '%%' shows as typed."""
     for command in ("train", "reproduce", "report", "export", "migrate", "list"):
-        result = subprocess.run(
-            [sys.executable, "-m", "dtguided.cli", command, "--help"],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        assert "%%" not in result.stdout and "%(" not in result.stdout, command
+        with pytest.raises(SystemExit) as exit_info:
+            main([command, "--help"])
+        assert exit_info.value.code == 0
+        text = capsys.readouterr().out
+        assert "%%" not in text and "%(" not in text, command
         if command == "train":
-            assert "95% bootstrap" in " ".join(result.stdout.split())
+            assert "95% bootstrap" in " ".join(text.split())
 
 
 def test_train_writes_episodes_and_run(tmp_path):
