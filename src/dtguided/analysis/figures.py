@@ -32,20 +32,12 @@ from dtguided.analysis.results import (
     variant_order,
     variants_of,
 )
-from dtguided.analysis.statistics import bootstrap_curve, bootstrap_mean
+from dtguided.analysis.statistics import bootstrap_curve, bootstrap_mean, moving_mean
 
 SMOOTHING = 10  # episodes in the moving average of each run's curve (as the paper's look)
 
 #: Bars of a grouped-bar figure: method -> variant -> (value, low, high).
 Bars = dict[str, dict[int | None, tuple[float, float, float]]]
-
-
-def _smooth(returns: np.ndarray, window: int = SMOOTHING) -> np.ndarray:
-    window = max(1, min(window, returns.shape[1]))
-    cumulative = np.cumsum(np.pad(returns, ((0, 0), (1, 0))), axis=1)
-    head = cumulative[:, 1:window] / np.arange(1, window)
-    tail = (cumulative[:, window:] - cumulative[:, :-window]) / window
-    return np.concatenate([head, tail], axis=1)
 
 
 def _save(fig, folder: Path, name: str) -> list[Path]:
@@ -58,7 +50,7 @@ def _save(fig, folder: Path, name: str) -> list[Path]:
 
 def _curves(ax, cells: list[Cell], title: str) -> None:
     for cell in sorted(cells, key=lambda c: method_order(c.method)):
-        mean, low, high = bootstrap_curve(_smooth(cell.returns))
+        mean, low, high = bootstrap_curve(moving_mean(cell.returns, SMOOTHING))
         x = np.arange(mean.size)
         colour = method_colour(cell.method)
         ax.plot(x, mean, color=colour, label=method_label(cell.method), lw=1.4)

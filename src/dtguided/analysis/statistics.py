@@ -78,12 +78,25 @@ def paired_relative_gain(
 
 
 def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """The trailing ``window``-point mean of a curve ``[E]`` (shorter windows at the start)."""
+    """The trailing ``window``-point mean along the last axis (shorter windows at the start)."""
     window = max(1, min(window, values.shape[-1]))
-    cumulative = np.cumsum(np.concatenate([[0.0], values]))
-    head = cumulative[1:window] / np.arange(1, window)
-    tail = (cumulative[window:] - cumulative[:-window]) / window
-    return np.concatenate([head, tail])
+    pad = [(0, 0)] * (values.ndim - 1) + [(1, 0)]
+    cumulative = np.cumsum(np.pad(values, pad), axis=-1)
+    head = cumulative[..., 1:window] / np.arange(1, window)
+    tail = (cumulative[..., window:] - cumulative[..., :-window]) / window
+    return np.concatenate([head, tail], axis=-1)
+
+
+def _dips(curves: np.ndarray, weights: np.ndarray, window: int) -> np.ndarray:
+    """The withdrawal dip of each mean curve ``[..., E]`` given its mean guidance weights."""
+    smooth = moving_mean(curves, window)
+    episode = np.arange(smooth.shape[-1])
+    fading = weights < 1.0
+    first = np.where(fading.any(axis=-1), fading.argmax(axis=-1), smooth.shape[-1])
+    start = np.maximum(min(window, smooth.shape[-1]) - 1, first)[..., None]
+    counted = episode >= start
+    running = np.maximum.accumulate(np.where(counted, smooth, -np.inf), axis=-1)
+    return np.where(counted, running - smooth, 0.0).max(axis=-1)
 
 
 def withdrawal_dip(returns: np.ndarray, guidance_weights: np.ndarray, window: int = 10) -> float:
@@ -93,13 +106,7 @@ def withdrawal_dip(returns: np.ndarray, guidance_weights: np.ndarray, window: in
     fade; from the start for a method without guidance). Partial windows at the start are left
     out: they are means of a few episodes, not a level the curve fell from. 0 when the curve
     never falls below its best so far."""
-    curve = moving_mean(returns.mean(axis=0), window)
-    fading = np.flatnonzero(guidance_weights.mean(axis=0) < 1.0)
-    start = max(min(window, curve.size) - 1, fading[0] if fading.size else curve.size)
-    if start >= curve.size:
-        return 0.0
-    drops = np.maximum.accumulate(curve[start:]) - curve[start:]
-    return float(drops.max())
+    return float(_dips(returns.mean(axis=0), guidance_weights.mean(axis=0), window))
 
 
 def bootstrap_dip(
@@ -114,17 +121,14 @@ def bootstrap_dip(
 
     The dip is a maximum over a noisy curve, and a resampled curve is noisier still, so the
     resampled dips sit above the estimate by a bias; the percentile interval is shifted down by
-    that bias (the resamples' mean minus the estimate), and clipped at 0.
+    that bias (the resamples' mean minus the estimate), and clipped at 0. Resampled mean curves
+    are counts times runs, as in :func:`bootstrap_curve`.
     """
-    rng = np.random.default_rng(seed)
     runs = returns.shape[0]
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(runs, np.full(runs, 1.0 / runs), size=resamples)
+    samples = _dips(counts @ returns / runs, counts @ guidance_weights / runs, window)
     estimate = withdrawal_dip(returns, guidance_weights, window)
-    samples = np.array(
-        [
-            withdrawal_dip(returns[index], guidance_weights[index], window)
-            for index in rng.integers(0, runs, (resamples, runs))
-        ]
-    )
     tail = (1.0 - confidence) / 2.0
     low, high = np.quantile(samples, [tail, 1.0 - tail]) - (samples.mean() - estimate)
     return Estimate(estimate, float(max(low, 0.0)), float(max(high, 0.0)))

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from dtguided.algos.method import get_method, method_names
 from dtguided.algos.presets import check_preset
 from dtguided.experiments.executors import Executor, InProcessExecutor
-from dtguided.experiments.jobs import Job, cell_key, expected_cost
+from dtguided.experiments.jobs import Job, cell_key, expected_cost, setting
 from dtguided.experiments.store import CellKey, Store, StoreError
 from dtguided.plugins import loaded_plugins
 from dtguided.problems.problem import Problem, get_problem
@@ -139,7 +139,8 @@ def plan(spec: GridSpec, store: Store) -> tuple[list[Job], list[CellKey]]:
         )
     todo, done = [], []
     for job in jobs(spec):
-        keys = {variant: cell_key(job, variant) for variant in job.pending}
+        method = setting(job)[2]  # configured once per job, not once per cell
+        keys = {variant: cell_key(job, variant, method) for variant in job.pending}
         pending = tuple(v for v in job.pending if not store.has_cell(keys[v]))
         done += [keys[v] for v in job.pending if v not in pending]
         if pending:

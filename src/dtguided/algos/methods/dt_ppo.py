@@ -33,8 +33,8 @@ from dtguided.guidance.utilities import Utility
 @register_method
 @dataclass(frozen=True)
 class DTGuidedPPO(Method):
-    """The guidance term is stored with each transition and added again at update time, so
-    PPO's ratio measures only the network's change (``docs/method.md``)."""
+    """``update_guidance`` says how the guidance term enters PPO's update, ``distillation``
+    the weight of the pull toward the fused policy (module docstring, ``docs/method.md``)."""
 
     name = "dt-ppo"
     label = "DT-guided PPO"
@@ -71,10 +71,9 @@ class DTGuidedPPO(Method):
         batch = self.batch(learner, rollout, last_obs)
         if self.update_guidance == "stored":
             return update(learner, batch, key, self.ppo, distillation=self.distillation)
-        shape = (self.ppo.n_epochs, self.ppo.n_steps // self.ppo.batch_size)
-        calls = minibatches + jnp.arange(shape[0] * shape[1], dtype=jnp.int32)
+        calls = minibatches + jnp.arange(self.ppo.minibatches_per_update, dtype=jnp.int32)
         weights = jnp.broadcast_to(self.schedule.weight(env_steps, calls), calls.shape)
-        weights = weights.reshape(shape)
+        weights = weights.reshape(self.ppo.n_epochs, -1)
         consistent = self.update_guidance == "consistent"
         return update(learner, batch, key, self.ppo, weights, consistent, self.distillation)
 

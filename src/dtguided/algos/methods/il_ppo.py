@@ -17,8 +17,8 @@ from dtguided.algos.imitation import (
     behaviour_clone,
     demonstrate,
 )
-from dtguided.algos.method import Decision, Runs, Source, WarmStart, register_method
-from dtguided.algos.methods.ppo import PPO, network_decision
+from dtguided.algos.method import Runs, Source, WarmStart, register_method
+from dtguided.algos.methods.ppo import PPO
 from dtguided.algos.presets import check_preset, learner_ppo
 from dtguided.algos.train import init_learners, stack_runs, train_from
 from dtguided.guidance.utilities import Utility
@@ -34,10 +34,6 @@ class ExpertActs(PPO):
     name = "il-ppo-expert-rollouts"
     label = "IL PPO warm start"
     utility: Utility | None = None
-
-    def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
-        del utilities, env_steps, minibatches
-        return network_decision(params, obs)
 
     def choose(self, key, decision, utilities):
         del key, decision
