@@ -3,10 +3,11 @@
 ``tests/data/reference-grid*.csv`` hold the episode records of a small grid (every method,
 cart pole and mazes 3 and 5, 3 seeds x 30 episodes) under each preset, as the code before the
 problem and method seams produced them (commit bf0825b, 'Reference fixture before the seams
-refactor'). Any change that moves a number of the paper's methods fails here. One change is
-deliberate: under ``original-code`` DT-guided PPO now recomputes the prior term at update time
-as the authors' code did (``update_guidance="current"``); its reference rows are compared with
-the term stored at collection, the one behaviour that the old code had.
+refactor'). Any change that moves a number of the paper's methods fails here. Two changes are
+deliberate (the withdrawal study, ``docs/method.md``): under ``original-code`` DT-guided PPO now
+recomputes the prior term at update time as the authors' code did (``update_guidance="current"``),
+and under ``paper`` it adds the distillation term (``distillation=1``). Their reference rows are
+compared with the configuration the old code had (``stored``, no distillation).
 """
 
 from __future__ import annotations
@@ -59,19 +60,20 @@ def _assert_same(ours: pd.DataFrame, reference: pd.DataFrame) -> None:
         )
 
 
+#: What DT-guided PPO's configuration was before the withdrawal study, per preset.
+BEFORE_THE_WITHDRAWAL_STUDY = {
+    "paper": {"distillation": 0.0},
+    "original-code": {"update_guidance": "stored"},
+}
+
+
 @pytest.mark.slow
-def test_paper_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch):
+@pytest.mark.parametrize("preset", ["paper", "original-code"])
+def test_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch, preset):
     monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
-    ours = _grid(tmp_path, "paper")
+    reference = _reference(preset)
+    ours = _grid(tmp_path, preset)
     assert len(ours) == 15 * 3 * 30
-    _assert_same(ours, _reference("paper"))
-
-
-@pytest.mark.slow
-def test_original_code_records_are_bitwise_the_reference(tmp_path, monkeypatch):
-    monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
-    reference = _reference("original-code")
-    ours = _grid(tmp_path, "original-code")
     unchanged = ours["method"] != "dt-ppo"
     _assert_same(
         ours[unchanged].reset_index(drop=True),
@@ -81,7 +83,9 @@ def test_original_code_records_are_bitwise_the_reference(tmp_path, monkeypatch):
     assert not ours.loc[~unchanged, "return"].equals(guided["return"])  # the deliberate change
     for name, variants in PROBLEMS.items():
         problem = get_problem(name)
-        method = replace(configure("dt-ppo", problem, "original-code"), update_guidance="stored")
+        method = replace(
+            configure("dt-ppo", problem, preset), **BEFORE_THE_WITHDRAWAL_STUDY[preset]
+        )
         env = problem.env(PROBLEMS["maze"] if name == "maze" else variants)
         result = train(problem.runs(method, (0, 1, 2), 30, variants, env))
         rows = guided[guided["problem"] == name]

@@ -176,7 +176,8 @@ def _add_guidance_options(train) -> None:
         "--distillation",
         type=_nonnegative_float,
         metavar="C",
-        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (default 0)",
+        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (preset: 1; "
+        "original-code: 0; docs/method.md)",
     )
     train.add_argument(
         "--dt-action",

@@ -39,9 +39,9 @@ class NetworkAlone(PPO):
 #: DT-guided PPO's update variants, and plain PPO (``None``) as the baseline of the gains.
 VARIANTS = {
     "ppo": None,
-    "stored": {"update_guidance": "stored"},
-    "current": {"update_guidance": "current"},
-    "consistent": {"update_guidance": "consistent"},
+    "stored": {"update_guidance": "stored", "distillation": 0.0},
+    "current": {"update_guidance": "current", "distillation": 0.0},
+    "consistent": {"update_guidance": "consistent", "distillation": 0.0},
     "stored+distillation": {"update_guidance": "stored", "distillation": 1.0},
 }
 
