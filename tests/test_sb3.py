@@ -97,6 +97,40 @@ def test_current_guidance_weighs_the_stored_log_prior_at_each_minibatch():
     assert policy.minibatches == 2
 
 
+def _gradients(model, obs, actions) -> list[torch.Tensor]:
+    """The gradients of SB3's PPO losses' shape (a loss of the log-probs and values)."""
+    model.policy.zero_grad()
+    values, log_prob, _ = model.policy.evaluate_actions(obs, actions)
+    (-(log_prob * torch.linspace(-1, 1, len(log_prob))).mean() + values.pow(2).mean()).backward()
+    return [p.grad.clone() for p in model.policy.parameters()]
+
+
+def test_distillation_adds_the_gradient_of_the_kl_to_the_fused_policy():
+    """With distillation c, the loss SB3 back-propagates gains c * KL(fused || network), computed
+    here by hand from the network's logits and the stored term; the forward values are unchanged."""
+    model = _collected("stored", linear(10_000))
+    batch = next(model.rollout_buffer.get(64))
+    obs, actions = batch.observations, batch.actions.long().flatten()
+    model.guide.distillation = 0.0
+    plain = _gradients(model, obs, actions)
+    _, plain_log_prob, _ = model.policy.evaluate_actions(obs, actions)
+    model.guide.distillation = 0.7
+    distilled = _gradients(model, obs, actions)
+    _, log_prob, _ = model.policy.evaluate_actions(obs, actions)
+    torch.testing.assert_close(log_prob, plain_log_prob)
+    model.policy.zero_grad()
+    net = model.policy.action_net(model.policy._latents(obs[:, :4])[0])
+    fused = torch.softmax((net + obs[:, 4:]).detach(), -1)
+    kl = (fused * (fused.log() - torch.log_softmax(net, -1))).sum(-1).mean()
+    (0.7 * kl).backward()
+    by_hand = [
+        p.grad if p.grad is not None else torch.zeros_like(p) for p in model.policy.parameters()
+    ]
+    assert kl > 1e-3
+    for ours, plain_grad, extra in zip(distilled, plain, by_hand, strict=True):
+        torch.testing.assert_close(ours, plain_grad + extra, atol=1e-6, rtol=1e-5)
+
+
 def test_utility_of_the_wrong_shape_is_named():
     model = DTGuidedPPO(
         "MlpPolicy", _cartpole(), utility=lambda obs: np.zeros((len(obs), 3)), seed=0, device="cpu"

@@ -8,6 +8,8 @@ own PPO with two pieces swapped in:
   with the guidance weight of the current environment step.
 - :class:`GuidedRolloutBuffer` stores that term with each transition and hands it back with the
   observations at training time, so the PPO ratio measures only the network's change.
+- ``distillation=c`` (default 1, as the JAX engine's paper preset) adds ``c * KL(pi_fused ||
+  pi_net)`` to SB3's loss, the fused policy held fixed (``docs/method.md``).
 
 The utility is a NumPy or JAX function of a batch of observations ``[B, obs_dim] ->
 [B, num_actions]``; :func:`batched` adapts dtguided's per-observation utilities.
@@ -72,12 +74,14 @@ class Guide:
     ``update_guidance`` as DT-guided PPO's in the JAX engine: ``stored`` keeps ``w * log p_DT``
     as collected; ``current`` (the authors' code) keeps ``log p_DT`` and weighs it at training
     time with the w of that minibatch. (``consistent`` is the JAX engine's only.)
+    ``distillation`` weighs the pull of the network toward the fused policy.
     """
 
     utility: BatchUtility
     prior: Prior
     schedule: GuidanceSchedule
     update_guidance: str = "stored"
+    distillation: float = 1.0
 
     def __post_init__(self) -> None:
         if self.update_guidance not in ("stored", "current"):
@@ -85,6 +89,8 @@ class Guide:
                 f"update_guidance {self.update_guidance!r} is not available with SB3; "
                 "expected stored or current"
             )
+        if self.distillation < 0:
+            raise ValueError(f"distillation must be >= 0, got {self.distillation}")
         self._log_prob: Any = None
 
     def __getstate__(self) -> dict:
@@ -121,6 +127,27 @@ class Guide:
         if self.update_guidance == "stored":
             return stored
         return guidance_term(self.weight(env_steps, minibatches), stored)
+
+
+def distillation_loss(net_logits: th.Tensor, guidance: th.Tensor) -> th.Tensor:
+    """``KL(pi_fused || pi_net)``, mean over the minibatch, the fused policy held fixed."""
+    target = th.log_softmax(fuse(net_logits, guidance).detach(), dim=-1)
+    own = th.log_softmax(net_logits, dim=-1)
+    return (target.exp() * (target - own)).sum(-1).mean()
+
+
+class _WithLoss(th.autograd.Function):
+    """The identity on ``carrier`` whose backward pass also gives ``extra`` a gradient of 1: the
+    loss that SB3's PPO back-propagates from ``carrier`` is then its own plus ``extra``, without
+    a copy of PPO's training loop (the gradient clipping sees the sum, as in the JAX engine)."""
+
+    @staticmethod
+    def forward(ctx, carrier: th.Tensor, extra: th.Tensor) -> th.Tensor:
+        return carrier.clone()
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor):
+        return grad, th.ones((), dtype=grad.dtype, device=grad.device)
 
 
 class DTGuidedPolicy(ActorCriticPolicy):
@@ -173,6 +200,13 @@ class DTGuidedPolicy(ActorCriticPolicy):
         logits = fuse(self.action_net(latent_pi), guidance)
         return self.action_dist.proba_distribution(action_logits=logits)
 
+    def _distilled(self, log_prob: th.Tensor, latent_pi: th.Tensor, guidance: th.Tensor):
+        """``log_prob`` carrying the distillation loss into SB3's backward pass."""
+        if self.guide is None or not self.guide.distillation:
+            return log_prob
+        kl = distillation_loss(self.action_net(latent_pi), guidance)
+        return _WithLoss.apply(log_prob, self.guide.distillation * kl)
+
     def forward(self, obs: th.Tensor, deterministic: bool = False):
         obs, guidance = self._split(obs)
         latent_pi, latent_vf = self._latents(obs)
@@ -187,7 +221,8 @@ class DTGuidedPolicy(ActorCriticPolicy):
         self.minibatches += 1
         latent_pi, latent_vf = self._latents(obs)
         distribution = self._distribution(latent_pi, guidance)
-        return self.value_net(latent_vf), distribution.log_prob(actions), distribution.entropy()
+        log_prob = self._distilled(distribution.log_prob(actions), latent_pi, guidance)
+        return self.value_net(latent_vf), log_prob, distribution.entropy()
 
     def get_distribution(self, obs: th.Tensor):
         obs, guidance = self._split(obs)
@@ -252,6 +287,7 @@ class DTGuidedPPO(PPO):
         guidance: GuidanceSchedule | None = None,
         prior: str = "softmax",
         update_guidance: str = "stored",
+        distillation: float = 1.0,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
@@ -259,7 +295,11 @@ class DTGuidedPPO(PPO):
             None
             if utility is None
             else Guide(
-                utility, Prior(prior, temperature), guidance or linear(10_000), update_guidance
+                utility,
+                Prior(prior, temperature),
+                guidance or linear(10_000),
+                update_guidance,
+                distillation,
             )
         )
         self.guide_minibatches = 0
