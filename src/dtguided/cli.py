@@ -344,6 +344,10 @@ def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             else f"  {variants.name} {variants.low}..{variants.high} ({variants.flag}, "
             f"default {variants.default}, grid {','.join(map(str, variants.grid))})"
         )
+        try:
+            problem.check_available()
+        except ValueError as missing:
+            shown += f"  (unavailable: {str(missing).split(': ', 1)[-1]})"
         print(f"  {name:<12} {problem.label}{shown}")
     print("methods:")
     for name in method_names():
@@ -418,6 +422,7 @@ def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Metho
         if given is not None:
             variant = given
     variant = problem.check_variant(variant)
+    problem.check_available()
     get_method(args.agent).check(problem, variant)
     method = _with_options(configure(args.agent, problem, args.preset), args)
     if args.out is not None:

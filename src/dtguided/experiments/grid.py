@@ -63,6 +63,7 @@ class GridSpec:
             if not variants:
                 raise ValueError(f"problem {name!r} needs at least one variant")
             problem = get_problem(name)
+            problem.check_available()
             problems[name] = tuple(problem.check_variant(v) for v in variants)
         object.__setattr__(self, "problems", problems)
         for method in self.methods or ():

@@ -1,8 +1,16 @@
-"""The registered problems, one module each; importing this package registers the paper's two.
-A new problem is one more module here and one more import below (or a ``register_problem``
-call from the user's own code)."""
+"""The registered problems, one module each; importing this package registers them: the
+paper's two, and the Gymnax ones (usable with the extra ``dtguided[gymnax]``). A new problem is
+one more module here and one more import below (or a ``register_problem`` call from the user's
+own code)."""
 
-from dtguided.problems import cartpole, maze  # noqa: F401 (registers them)
+from dtguided.problems import (  # noqa: F401 (registers them)
+    acrobot,
+    cartpole,
+    catch,
+    fourrooms,
+    maze,
+    mountaincar,
+)
 from dtguided.problems.cartpole import cartpole_utility
 from dtguided.problems.maze import EXIT_UTILITY, maze_utility, shortest_path_utility
 from dtguided.problems.problem import (

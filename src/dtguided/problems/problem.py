@@ -70,6 +70,10 @@ class Problem:
         """The utility (and fusion prior, DT action rule) that ``preset`` uses here."""
         raise NotImplementedError
 
+    def check_available(self) -> None:
+        """Raise ValueError naming what to install, where the problem needs an optional extra
+        that is missing (called before any training)."""
+
     def expert(self, env: Env, ppo: PPOConfig) -> Expert | None:
         """IL PPO's expert; only where ``has_expert``."""
         del env, ppo

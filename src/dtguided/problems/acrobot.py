@@ -1,0 +1,27 @@
+"""Acrobot (Gymnax ``Acrobot-v1``): swing the tip above the bar; -1 per step, 500 steps at most.
+
+Utility: apply the torque in the direction the actuated (second) joint already turns: the
+motor's power is torque times that joint's angular velocity, so this always adds energy to the
+swing (energy pumping). (Torque along the first joint's velocity, the other common reading,
+never reaches the goal in Gymnax's acrobot: measured in docs/problems.md.)
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from dtguided.guidance.utilities import stateless
+from dtguided.problems.gymnax import GymnaxProblem
+from dtguided.problems.problem import register_problem
+
+
+def _pump_energy(obs: jax.Array, env_params) -> jax.Array:
+    del env_params
+    turning = jnp.tanh(obs[5])  # [cos1, sin1, cos2, sin2, velocity1, velocity2]
+    return jnp.stack([-turning, jnp.zeros_like(turning), turning])  # torque -1, 0, +1
+
+
+acrobot_utility = stateless(_pump_energy, "acrobot-pump-energy")
+
+register_problem(GymnaxProblem("acrobot", "Acrobot-v1", acrobot_utility, (-500.0, 0.0), "Acrobot"))

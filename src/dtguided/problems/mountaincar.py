@@ -1,0 +1,33 @@
+"""Mountain car (Gymnax ``MountainCar-v0``): reach the flag up the right hill; -1 per step, 200
+steps at most.
+
+Utility: push in the direction the car already moves, which rocks it higher on each swing (the
+engine alone cannot climb the hill); no preference when it stands still.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from dtguided.guidance.utilities import stateless
+from dtguided.problems.gymnax import GymnaxProblem
+from dtguided.problems.problem import register_problem
+
+#: A velocity of this size (the car's top speed is 0.07) makes the preference clear.
+VELOCITY_SCALE = 0.01
+
+
+def _push_with_velocity(obs: jax.Array, env_params) -> jax.Array:
+    del env_params
+    moving = jnp.tanh(obs[1] / VELOCITY_SCALE)  # [position, velocity]
+    return jnp.stack([-moving, jnp.zeros_like(moving), moving])  # push left, none, right
+
+
+mountaincar_utility = stateless(_push_with_velocity, "mountaincar-push-with-velocity")
+
+register_problem(
+    GymnaxProblem(
+        "mountaincar", "MountainCar-v0", mountaincar_utility, (-200.0, 0.0), "Mountain car"
+    )
+)

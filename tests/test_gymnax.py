@@ -1,0 +1,118 @@
+"""The Gymnax adapter and the Gymnax problems: stepping against Gymnax's own ``step``, the
+utilities by hand, the DT agent against a uniform random policy, and the missing extra."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtguided import cli
+from dtguided.algos import configure, train
+from dtguided.guidance.utilities import stateless
+from dtguided.problems import get_problem
+
+GYMNAX_PROBLEMS = ("acrobot", "mountaincar", "catch", "fourrooms")
+
+
+def test_a_missing_gymnax_is_named_with_its_extra(monkeypatch, capsys, tmp_path):
+    monkeypatch.setitem(__import__("sys").modules, "gymnax", None)  # import gymnax fails
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as stopped:
+        cli.main(["train", "--env", "acrobot", "--agent", "dt", "--out", str(out)])
+    assert stopped.value.code == 2
+    assert "pip install 'dtguided[gymnax]'" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(SystemExit):
+        cli.main(["reproduce", "--problems", "catch", "--out", str(out)])
+    assert "needs Gymnax" in capsys.readouterr().err
+    assert not out.exists()
+
+
+gymnax = pytest.importorskip("gymnax")
+
+
+@pytest.mark.parametrize("name", GYMNAX_PROBLEMS)
+def test_the_adapter_steps_like_gymnax(name):
+    """Along a trajectory of Gymnax's auto-resetting ``step`` (random actions), the adapter
+    stepped from the same state with Gymnax's own key split gives the observation before the
+    reset, the reward and the ends, and its reset gives the next episode's first observation.
+    Floats to 1e-6: the two programs are compiled apart (XLA fuses them differently); each step
+    starts from Gymnax's state, so a last-bit difference does not grow along the trajectory."""
+    problem = get_problem(name)
+    env = problem.env((None,))
+    own, params = gymnax.make(problem.env_id)
+    step_theirs = jax.jit(lambda k, s, a: own.step(k, s, a, params))
+    step_ours = jax.jit(lambda k, s, a: env.step(k, s, a, params))
+    reset_ours = jax.jit(lambda k: env.reset(k, params))
+    key = jax.random.key(3)
+    key, first = jax.random.split(key)
+    theirs_obs, theirs = own.reset(first, params)
+    np.testing.assert_allclose(reset_ours(first)[0], np.ravel(theirs_obs), rtol=1e-6, atol=1e-6)
+    ends = 0
+    for _ in range(600):
+        key, act, step = jax.random.split(key, 3)
+        action = jax.random.randint(act, (), 0, env.num_actions)
+        step_key, reset_key = jax.random.split(step)
+        ts = step_ours(step_key, theirs, action)
+        theirs_obs, theirs, reward, terminated, truncated, info = step_theirs(step, theirs, action)
+        final = np.ravel(info["final_observation"])
+        np.testing.assert_allclose(ts.obs, final, rtol=1e-6, atol=1e-6)
+        assert float(ts.reward) == float(reward)
+        assert bool(ts.terminated) == bool(terminated)
+        assert bool(ts.truncated) == bool(truncated & ~terminated)
+        if ts.terminated | ts.truncated:
+            ends += 1
+            obs, _ = reset_ours(reset_key)
+            np.testing.assert_allclose(obs, np.ravel(theirs_obs), rtol=1e-6, atol=1e-6)
+    assert ends > 0, "no episode ended: the ends were not compared"
+
+
+def _utility(name: str, obs) -> np.ndarray:
+    problem = get_problem(name)
+    env = problem.env((None,))
+    return np.asarray(
+        problem.knowledge("paper").utility((), jnp.asarray(obs), env.default_params())
+    )
+
+
+def test_the_utilities_by_hand():
+    # Acrobot: torque along the second joint's velocity, tanh-scaled; actions -1, 0, +1.
+    np.testing.assert_allclose(
+        _utility("acrobot", [1, 0, 1, 0, -3.0, 0.5]), [-np.tanh(0.5), 0, np.tanh(0.5)], rtol=1e-6
+    )
+    # Mountain car: push with the velocity, v / 0.01 through tanh.
+    np.testing.assert_allclose(
+        _utility("mountaincar", [-0.5, -0.004]), [np.tanh(0.4), 0, -np.tanh(0.4)], rtol=1e-6
+    )
+    # Catch: ball in column 3 (row 4), paddle in column 1: right is one column closer.
+    board = np.zeros((10, 5))
+    board[4, 3] = board[9, 1] = 1
+    np.testing.assert_array_equal(_utility("catch", board.ravel()), [-3, -2, -1])
+    board = np.zeros((10, 5))
+    board[2, 0] = board[9, 0] = 1  # under the ball at the left wall: left stays
+    np.testing.assert_array_equal(_utility("catch", board.ravel()), [0, 0, -1])
+    # Four rooms: at (1, 1) (top-left corner of the first room), goal at (3, 4): up and left
+    # bump (distance 5, + 0.5), right and down bring it to 4.
+    np.testing.assert_array_equal(_utility("fourrooms", [1, 1, 3, 4]), [-5.5, -4, -4, -5.5])
+
+
+#: The DT agent's least margin over a uniform random policy (16 runs x 10 episodes; measured
+#: 2026-12-14: acrobot -111 against -500, mountain car -151 against -200, catch 0.65 against
+#: -0.59, four rooms 0.98 against 0.45).
+MARGINS = {"acrobot": 200.0, "mountaincar": 25.0, "catch": 0.8, "fourrooms": 0.3}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", GYMNAX_PROBLEMS)
+def test_the_dt_agent_beats_a_uniform_random_policy(name):
+    problem = get_problem(name)
+    dt = configure("dt", problem, "paper")
+    actions = problem.env((None,)).num_actions
+    uniform = replace(dt, utility=stateless(lambda o, p: jnp.zeros(actions), "uniform"))
+    guided = train(problem.runs(dt, range(16), 10)).returns.mean()
+    random = train(problem.runs(uniform, range(16), 10)).returns.mean()
+    assert guided >= random + MARGINS[name], (guided, random)
