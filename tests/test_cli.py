@@ -15,7 +15,7 @@ from dtguided.cli import main
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--env", "mountaincar"], "invalid choice: 'mountaincar'"),
+        (["--env", "pong"], "invalid choice: 'pong'"),
         (["--agent", "sarsa"], "invalid choice: 'sarsa'"),
         (["--env", "maze", "--maze-size", "1"], "must be in 2..64, got 1"),
         (["--temperature", "0"], "must be > 0, got 0.0"),
@@ -29,6 +29,8 @@ from dtguided.cli import main
         (["--agent", "dt", "--schedule", "constant"], "--schedule does not apply to dt"),
         (["--agent", "ppo", "--distillation", "1"], "--distillation does not apply to ppo"),
         (["--distillation", "-1"], "must be >= 0, got -1.0"),
+        (["--env", "maze", "--utility", "bogus"], "unknown utility 'bogus' for maze"),
+        (["--agent", "ppo", "--utility", "cartpole"], "--utility does not apply to ppo"),
         (["--env", "cartpole", "--maze-size", "4"], "--maze-size is for --env maze"),
         (["--env", "cartpole", "--agent", "tl-ppo"], "tl-ppo has no smaller variant"),
         (["--env", "maze", "--maze-size", "2", "--agent", "tl-ppo"], "for maze 2"),
@@ -151,3 +153,15 @@ def test_reproduce_bad_input_exits_2(args, message, capsys, tmp_path):
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_named_utility_replaces_the_presets(capsys):
+    """``--utility maze-shortest-path``: the DT agent with the perfect heuristic walks the
+    shortest path far more often than with the paper's Euclidean one (10x10 maze, 4 runs)."""
+    means = {}
+    for utility in ("maze-euclidean", "maze-shortest-path"):
+        args = ["train", "--env", "maze", "--maze-size", "10", "--agent", "dt", "--seeds", "4"]
+        assert main([*args, "--episodes", "5", "--utility", utility]) == 0
+        out = capsys.readouterr().out
+        means[utility] = float(out.split("first 5 episodes: ")[1].split()[0])
+    assert means["maze-shortest-path"] > means["maze-euclidean"] + 0.1, means

@@ -29,6 +29,7 @@ from dtguided.problems import (
     maze_utility,
     shortest_path_utility,
 )
+from dtguided.problems.maze import exit_distances, size_bucket
 
 N, S, E, W = 0, 1, 2, 3
 
@@ -103,6 +104,20 @@ def test_shortest_path_utility_argmax_is_the_bfs_first_move(size, padded_to, sho
             u = np.asarray(utility(table, jnp.array([x, y]), params))
             first_move = shortest_paths(openings, start=(x, y))[exit_cell][0]
             assert np.flatnonzero(u == u.max()).tolist() == [first_move], ((x, y), u)
+
+
+@pytest.mark.parametrize("size", [16, 23, 32])
+def test_exit_distances_are_the_bfs_distances_on_big_mazes(size, shortest_paths):
+    """The shortest-path utility's table on mazes beyond the paper's, in their size bucket's
+    padded env: the fewest moves from every cell to the exit, as a BFS from the exit finds."""
+    for seed in range(2):
+        params = Maze(size_bucket(size)).params(size, seed)
+        paths = shortest_paths(np.asarray(params.openings)[:size, :size], start=(size - 1,) * 2)
+        expected = np.zeros((size, size), dtype=np.int64)
+        for (x, y), path in paths.items():
+            expected[y, x] = len(path)
+        dist = np.asarray(jax.jit(exit_distances)(params))
+        np.testing.assert_array_equal(dist[:size, :size], expected)
 
 
 def test_softmax_prior_is_closed_form():

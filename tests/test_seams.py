@@ -340,3 +340,19 @@ def test_the_process_pool_keeps_the_other_jobs_when_one_fails(tmp_path):
         for cells in ProcessExecutor(1).run([bad, good], None):
             finished += cells
     assert [cell.key.seeds for cell in finished] == [(0,)]
+
+
+def test_maze_sizes_share_an_env_per_size_bucket():
+    """The grid's mazes share an env (padded to its largest maze) per size bucket (up to 8, 16,
+    32, 64), not one env padded to the grid's largest maze: the paper's sizes share one."""
+    from dtguided.experiments.grid import GridSpec, jobs
+    from dtguided.experiments.jobs import setting
+    from dtguided.problems import get_problem
+
+    maze = get_problem("maze")
+    assert maze.env_groups((3, 4, 5, 6, 7, 8)) == ((3, 4, 5, 6, 7, 8),)
+    assert maze.env_groups((3, 12, 9, 20, 32)) == ((3,), (12, 9), (20, 32))
+    spec = GridSpec(seeds=(0,), episodes=1, problems={"maze": (3, 12, 20)}, methods=("ppo",))
+    planned = list(jobs(spec))
+    assert [job.pending for job in planned] == [(3,), (12,), (20,)]
+    assert [setting(job)[1].max_size for job in planned] == [3, 12, 20]

@@ -142,6 +142,11 @@ def _add_train(commands) -> None:
 
 def _add_guidance_options(train) -> None:
     train.add_argument(
+        "--utility",
+        metavar="NAME",
+        help="one of the problem's named utilities instead of the preset's (dtguided list)",
+    )
+    train.add_argument(
         "--temperature", type=_temperature, metavar="T", help="p_DT = softmax(U/T) (preset: 0.5)"
     )
     train.add_argument(
@@ -349,6 +354,7 @@ def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         except ValueError as missing:
             shown += f"  (unavailable: {str(missing).split(': ', 1)[-1]})"
         print(f"  {name:<12} {problem.label}{shown}")
+        print(f"  {'':<12} utilities: {', '.join(problem.utilities())}")
     print("methods:")
     for name in method_names():
         method = get_method(name)
@@ -358,6 +364,7 @@ def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 #: ``dtguided train`` options that set a field of the method, and the field they set.
 _OVERRIDES = {
+    "utility": "utility",
     "temperature": "prior",
     "prior": "prior",
     "schedule": "schedule",
@@ -369,7 +376,7 @@ _OVERRIDES = {
 }
 
 
-def _with_options(method: Method, args: argparse.Namespace) -> Method:
+def _with_options(method: Method, args: argparse.Namespace, problem: Problem) -> Method:
     """The configured method with the command line's guidance options applied; an option the
     method has no use for is an error (ValueError), not silently ignored."""
     from dtguided.guidance.priors import Prior
@@ -384,6 +391,8 @@ def _with_options(method: Method, args: argparse.Namespace) -> Method:
                 f"{flag} does not apply to {method.name} (it has no {_OVERRIDES[option]})"
             )
     changes = {}
+    if args.utility is not None:
+        changes["utility"] = problem.utility_named(args.utility)
     if "prior" in has and (args.prior or args.temperature):
         prior = method.prior
         changes["prior"] = Prior(args.prior or prior.kind, args.temperature or prior.temperature)
@@ -424,7 +433,7 @@ def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Metho
     variant = problem.check_variant(variant)
     problem.check_available()
     get_method(args.agent).check(problem, variant)
-    method = _with_options(configure(args.agent, problem, args.preset), args)
+    method = _with_options(configure(args.agent, problem, args.preset), args, problem)
     if args.out is not None:
         check_output_dir(args.out)
     return problem, variant, method

@@ -105,24 +105,26 @@ SCALES = ("quick", "full")
 
 
 def jobs(spec: GridSpec) -> Iterator[Job]:
-    """Per preset and problem, one job per method, with the variants it supports."""
+    """Per preset, problem and group of variants that share an env, one job per method, with
+    the variants of the group it supports."""
     plugins = loaded_plugins()
     for preset in spec.presets:
         for name, variants in spec.problems.items():
             problem = get_problem(name)
-            for method in method_names():
-                supported = tuple(v for v in variants if method in spec.methods_on(problem, v))
-                if supported:
-                    yield Job(
-                        name,
-                        method,
-                        preset,
-                        variants,
-                        supported,
-                        spec.seeds,
-                        spec.episodes,
-                        plugins,
-                    )
+            for group in problem.env_groups(variants):
+                for method in method_names():
+                    supported = tuple(v for v in group if method in spec.methods_on(problem, v))
+                    if supported:
+                        yield Job(
+                            name,
+                            method,
+                            preset,
+                            group,
+                            supported,
+                            spec.seeds,
+                            spec.episodes,
+                            plugins,
+                        )
 
 
 def count_cells(spec: GridSpec) -> int:

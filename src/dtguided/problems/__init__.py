@@ -3,14 +3,10 @@ paper's two, and the Gymnax ones (usable with the extra ``dtguided[gymnax]``). A
 one more module here and one more import below (or a ``register_problem`` call from the user's
 own code)."""
 
-from dtguided.problems import (  # noqa: F401 (registers them)
-    acrobot,
-    cartpole,
-    catch,
-    fourrooms,
-    maze,
-    mountaincar,
-)
+# The paper's problems register first (the legend's order), then the Gymnax ones.
+import dtguided.problems.cartpole
+import dtguided.problems.maze  # noqa: F401
+from dtguided.problems import acrobot, catch, fourrooms, mountaincar  # noqa: F401 (registers them)
 from dtguided.problems.cartpole import cartpole_utility
 from dtguided.problems.maze import EXIT_UTILITY, maze_utility, shortest_path_utility
 from dtguided.problems.problem import (

@@ -24,6 +24,15 @@ from dtguided.problems.problem import Problem, Variants, register_problem
 EXIT_UTILITY = 1000.0
 #: TL PPO pretrains on the maze of this size.
 PRETRAIN_SIZE = 3
+#: The smallest padded side of a shared maze env: the paper's mazes (3..8) share one program.
+SMALLEST_BUCKET = 8
+
+
+def size_bucket(size: int) -> int:
+    """The bucket of mazes that share one env in a grid: sides up to 8, then up to each power
+    of two (16, 32, 64). Padding a 3x3 maze to 32x32 would cost its runs the big maze's utility
+    tables and step arrays; within a bucket the padding is below 4x the cells."""
+    return max(SMALLEST_BUCKET, 1 << (size - 1).bit_length())
 
 
 def _cell_table(params: MazeParams, value) -> jax.Array:
@@ -150,8 +159,13 @@ class MazeProblem(Problem):
     has_expert = True
 
     def env(self, variants: Sequence[int | None]) -> Maze:
-        """One maze env padded to the largest size: all sizes share one program."""
+        """One maze env padded to the largest size: these sizes share one program."""
         return Maze(max(self.check_variant(v) for v in variants))
+
+    def env_groups(self, variants: Sequence[int | None]) -> tuple[tuple[int | None, ...], ...]:
+        sizes = [self.check_variant(v) for v in variants]
+        buckets = sorted({size_bucket(size) for size in sizes})
+        return tuple(tuple(s for s in sizes if size_bucket(s) == b) for b in buckets)
 
     def params(self, env: Maze, variant: int | None, seed: int) -> MazeParams:
         return env.params(self.check_variant(variant), seed)
@@ -160,6 +174,12 @@ class MazeProblem(Problem):
         if check_preset(preset) == "original-code":
             return Knowledge(maze_utility("manhattan", 0.001, walls="learned"), Prior("linear"))
         return Knowledge(maze_utility())
+
+    def utilities(self) -> dict[str, Utility]:
+        """The presets' (Euclidean with known walls; Manhattan with learned walls) and the
+        perfect shortest-path one: the quality of the heuristic as a variable."""
+        perfect = shortest_path_utility()
+        return {**super().utilities(), perfect.name: perfect}
 
     def expert(self, env: Maze, ppo: PPOConfig) -> Expert:
         del ppo

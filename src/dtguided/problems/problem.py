@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 from dtguided.algos.method import Method, Runs
 from dtguided.envs.base import Env
 from dtguided.guidance.knowledge import Knowledge
+from dtguided.guidance.utilities import Utility
 
 if TYPE_CHECKING:
     from dtguided.algos.imitation import Expert
@@ -62,6 +63,11 @@ class Problem:
         """One environment for runs on these variants (they share one compiled program)."""
         raise NotImplementedError
 
+    def env_groups(self, variants: Sequence[int | None]) -> tuple[tuple[int | None, ...], ...]:
+        """The variants that share one env, so one compiled program: all of them, unless the
+        env's shape grows with the variant (the maze's size buckets)."""
+        return (tuple(variants),)
+
     def params(self, env: Env, variant: int | None, seed: int) -> Any:
         """The env params of seed ``seed``'s run on ``variant`` (its maze, say)."""
         raise NotImplementedError
@@ -69,6 +75,23 @@ class Problem:
     def knowledge(self, preset: str) -> Knowledge:
         """The utility (and fusion prior, DT action rule) that ``preset`` uses here."""
         raise NotImplementedError
+
+    def utilities(self) -> dict[str, Utility]:
+        """The problem's named utilities (``--utility NAME``): each preset's, and any others
+        its designer offers (the maze's perfect shortest-path one), by their names."""
+        from dtguided.algos.presets import PRESETS
+
+        named = (self.knowledge(preset).utility for preset in PRESETS)
+        return {utility.name: utility for utility in named}
+
+    def utility_named(self, name: str) -> Utility:
+        utilities = self.utilities()
+        if name not in utilities:
+            raise ValueError(
+                f"unknown utility {name!r} for {self.name}; expected one of "
+                f"{', '.join(utilities)}"
+            )
+        return utilities[name]
 
     def check_available(self) -> None:
         """Raise ValueError naming what to install, where the problem needs an optional extra
@@ -133,6 +156,7 @@ RESERVED_FLAGS = frozenset(
         "--dt-action",
         "--update-guidance",
         "--distillation",
+        "--utility",
         "--out",
         "--help",
         "--plugin",
