@@ -15,7 +15,7 @@ from dtguided.algos import configure, train
 from dtguided.guidance.utilities import stateless
 from dtguided.problems import get_problem
 
-GYMNAX_PROBLEMS = ("acrobot", "mountaincar", "catch", "fourrooms")
+GYMNAX_PROBLEMS = ("acrobot", "mountaincar", "catch", "fourrooms", "breakout")
 
 
 def test_a_missing_gymnax_is_named_with_its_extra(monkeypatch, capsys, tmp_path):
@@ -98,12 +98,16 @@ def test_the_utilities_by_hand():
     # Four rooms: at (1, 1) (top-left corner of the first room), goal at (3, 4): up and left
     # bump (distance 5, + 0.5), right and down bring it to 4.
     np.testing.assert_array_equal(_utility("fourrooms", [1, 1, 3, 4]), [-5.5, -4, -4, -5.5])
+    # Breakout: ball in column 2, paddle in column 6: left (action 1) is one column closer.
+    board = np.zeros((10, 10, 4))
+    board[9, 6, 0] = board[5, 2, 1] = board[0, :, 3] = 1
+    np.testing.assert_array_equal(_utility("breakout", board.ravel()), [-4, -3, -5])
 
 
 #: The DT agent's least margin over a uniform random policy (16 runs x 10 episodes; measured
 #: 2026-12-14: acrobot -111 against -500, mountain car -151 against -200, catch 0.65 against
-#: -0.59, four rooms 0.98 against 0.45).
-MARGINS = {"acrobot": 200.0, "mountaincar": 25.0, "catch": 0.8, "fourrooms": 0.3}
+#: -0.59, four rooms 0.98 against 0.45, breakout 1.30 against 0.46).
+MARGINS = {"acrobot": 200.0, "mountaincar": 25.0, "catch": 0.8, "fourrooms": 0.3, "breakout": 0.5}
 
 
 @pytest.mark.slow
@@ -116,3 +120,12 @@ def test_the_dt_agent_beats_a_uniform_random_policy(name):
     guided = train(problem.runs(dt, range(16), 10)).returns.mean()
     random = train(problem.runs(uniform, range(16), 10)).returns.mean()
     assert guided >= random + MARGINS[name], (guided, random)
+
+
+@pytest.mark.slow
+def test_dt_guided_ppo_trains_on_a_gymnax_problem_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["train", "--env", "catch", "--agent", "dt-ppo", "--seeds", "2", "--episodes", "300"]
+    assert cli.main([*args, "--out", str(out)]) == 0
+    assert (out / "episodes.csv").exists()
+    assert "last 50 episodes" in capsys.readouterr().out

@@ -6,7 +6,13 @@ own code)."""
 # The paper's problems register first (the legend's order), then the Gymnax ones.
 import dtguided.problems.cartpole
 import dtguided.problems.maze  # noqa: F401
-from dtguided.problems import acrobot, catch, fourrooms, mountaincar  # noqa: F401 (registers them)
+from dtguided.problems import (  # noqa: F401 (registers them)
+    acrobot,
+    breakout,
+    catch,
+    fourrooms,
+    mountaincar,
+)
 from dtguided.problems.cartpole import cartpole_utility
 from dtguided.problems.maze import EXIT_UTILITY, maze_utility, shortest_path_utility
 from dtguided.problems.problem import (

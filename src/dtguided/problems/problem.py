@@ -88,8 +88,7 @@ class Problem:
         utilities = self.utilities()
         if name not in utilities:
             raise ValueError(
-                f"unknown utility {name!r} for {self.name}; expected one of "
-                f"{', '.join(utilities)}"
+                f"unknown utility {name!r} for {self.name}; expected one of {', '.join(utilities)}"
             )
         return utilities[name]
 
