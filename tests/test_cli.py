@@ -165,3 +165,35 @@ def test_a_named_utility_replaces_the_presets(capsys):
         out = capsys.readouterr().out
         means[utility] = float(out.split("first 5 episodes: ")[1].split()[0])
     assert means["maze-shortest-path"] > means["maze-euclidean"] + 0.1, means
+
+
+@pytest.mark.slow
+def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatch):
+    """``train`` splits its seeds into fixed chunks (2 here, 50 by default) and runs them on
+    worker processes; the grid, in this process, chunks its cells by the same rule: the same
+    seeds give the same episodes, whatever the number of workers. A chunk is its own batch:
+    seeds 2 and 3 trained alone give the chunk's numbers."""
+    import pandas as pd
+
+    from dtguided.algos import configure, train
+    from dtguided.experiments import jobs
+    from dtguided.experiments.grid import GridSpec, run_grid
+    from dtguided.experiments.store import Store
+    from dtguided.problems import get_problem
+
+    monkeypatch.setattr(jobs, "CHUNK_SEEDS", 2)
+    args = ["train", "--env", "cartpole", "--agent", "dt-ppo", "--seeds", "5"]
+    assert main([*args, "--episodes", "120", "--workers", "2", "--out", str(tmp_path / "t")]) == 0
+    trained = pd.read_csv(tmp_path / "t" / "episodes.csv")
+    spec = GridSpec(
+        seeds=tuple(range(5)), episodes=120, problems={"cartpole": (None,)}, methods=("dt-ppo",)
+    )
+    with Store(tmp_path / "grid") as store:
+        run_grid(spec, store)
+        grid = store.episodes().sort_values(["seed", "episode"]).reset_index(drop=True)
+    assert trained["return"].tolist() == [float(f"{r:.6g}") for r in grid["return"]]
+    assert trained["length"].tolist() == grid["length"].tolist()
+    problem = get_problem("cartpole")
+    alone = train(problem.runs(configure("dt-ppo", problem, "paper"), (2, 3), 120))
+    chunk = grid[grid["seed"].isin([2, 3])]
+    assert alone.returns.ravel().tolist() == chunk["return"].tolist()

@@ -7,9 +7,10 @@ the problems and methods it registers are choices like the built-in ones.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import fields, replace
+from dataclasses import fields
 from pathlib import Path
 
 from dtguided.algos.method import Method, configure, get_method, method_names
@@ -134,6 +135,13 @@ def _add_train(commands) -> None:
         "(docs/presets.md)",
     )
     _add_guidance_options(train)
+    train.add_argument(
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help="worker processes for the chunks of 50 seeds (default: one per core, at most one "
+        "per chunk; 1: in this process); the numbers do not depend on it",
+    )
     train.add_argument(
         "--out", type=Path, metavar="DIR", help="write episodes.csv and run.json here"
     )
@@ -376,9 +384,10 @@ _OVERRIDES = {
 }
 
 
-def _with_options(method: Method, args: argparse.Namespace, problem: Problem) -> Method:
-    """The configured method with the command line's guidance options applied; an option the
-    method has no use for is an error (ValueError), not silently ignored."""
+def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict:
+    """The command line's guidance options as changes to the configured method's fields (a
+    utility by its name); an option the method has no use for is an error (ValueError), not
+    silently ignored."""
     from dtguided.guidance.priors import Prior
     from dtguided.guidance.schedules import GuidanceSchedule
 
@@ -392,7 +401,7 @@ def _with_options(method: Method, args: argparse.Namespace, problem: Problem) ->
             )
     changes = {}
     if args.utility is not None:
-        changes["utility"] = problem.utility_named(args.utility)
+        changes["utility"] = problem.utility_named(args.utility).name
     if "prior" in has and (args.prior or args.temperature):
         prior = method.prior
         changes["prior"] = Prior(args.prior or prior.kind, args.temperature or prior.temperature)
@@ -409,18 +418,17 @@ def _with_options(method: Method, args: argparse.Namespace, problem: Problem) ->
     for option in ("dt_action", "update_guidance", "distillation"):
         if getattr(args, option) is not None:
             changes[option] = getattr(args, option)
-    method = replace(method, **changes)
-    if args.constant_weight is not None and method.schedule.kind != "constant":
-        raise ValueError(
-            f"--constant-weight applies to --schedule constant, not {method.schedule.kind}"
-        )
-    return method
+    schedule = changes.get("schedule", getattr(method, "schedule", None))
+    if args.constant_weight is not None and schedule.kind != "constant":
+        raise ValueError(f"--constant-weight applies to --schedule constant, not {schedule.kind}")
+    return changes
 
 
-def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Method]:
-    """The problem, variant and configured method a ``train`` command asks for (ValueError
-    if they do not fit together)."""
+def _train_job(args: argparse.Namespace):
+    """The job a ``train`` command asks for (ValueError if its parts do not fit together)."""
+    from dtguided.experiments.jobs import Job, configured
     from dtguided.experiments.output import check_output_dir
+    from dtguided.plugins import loaded_plugins
 
     problem = get_problem(args.env)
     variant = args.variant
@@ -433,75 +441,102 @@ def _train_setting(args: argparse.Namespace) -> tuple[Problem, int | None, Metho
     variant = problem.check_variant(variant)
     problem.check_available()
     get_method(args.agent).check(problem, variant)
-    method = _with_options(configure(args.agent, problem, args.preset), args, problem)
+    options = _options(configure(args.agent, problem, args.preset), args, problem)
+    configured(problem, args.agent, args.preset, options)  # the changes are valid fields
     if args.out is not None:
         check_output_dir(args.out)
-    return problem, variant, method
+    seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
+    return Job(
+        problem.name,
+        args.agent,
+        args.preset,
+        (variant,),
+        (variant,),
+        seeds,
+        args.episodes,
+        loaded_plugins(),
+        tuple(options.items()),
+    )
 
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from dtguided.algos.train import train
+    import time
+
+    from dtguided.experiments.executors import (
+        GridJobError,
+        InProcessExecutor,
+        ProcessExecutor,
+        available_cores,
+    )
+    from dtguided.experiments.grid import CellCollector
+    from dtguided.experiments.jobs import chunks
 
     try:
-        problem, variant, method = _train_setting(args)
+        job = _train_job(args)
     except ValueError as error:
         parser.error(str(error))
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    runs = problem.runs(method, seeds, args.episodes, (variant,))
-    name = f"{method.name} on {problem.cell_name(variant)}"
+    pieces = chunks(job)
+    workers = min(args.workers or len(available_cores()), len(pieces))
+    executor = InProcessExecutor() if workers == 1 else ProcessExecutor(workers)
+    problem = get_problem(job.problem)
+    name = f"{job.method} on {problem.cell_name(job.pending[0])}"
     print(
-        f"{name}: {len(runs.seeds)} seeds x {args.episodes} episodes (compiling...)",
+        f"{name}: {len(job.seeds)} seeds x {args.episodes} episodes, {len(pieces)} chunk(s) "
+        f"on {workers} worker(s) (compiling...)",
         file=sys.stderr,
     )
+    collect, cells = CellCollector([job]), []
+    bars = _GridProgress(0, cells=False)
+    start = time.perf_counter()
     try:
-        result = train(runs, _progress_bar(args.episodes))
-    except ValueError as error:  # a utility of the wrong shape, found before training
-        parser.error(str(error))
-    except TrainingError as error:
+        for part in executor.run(pieces, bars.progress):
+            cells += collect.add(part)
+    except GridJobError as failed:
+        bars.close()
+        error = failed.failures[0][1]
+        if isinstance(error, ValueError):  # a utility of the wrong shape, found before training
+            parser.error(str(error))
         print(f"dtguided train: error: {error}", file=sys.stderr)
         return 1
-    _print_summary(name, result, args.episodes)
+    except ValueError as error:
+        bars.close()
+        parser.error(str(error))
+    except TrainingError as error:
+        bars.close()
+        print(f"dtguided train: error: {error}", file=sys.stderr)
+        return 1
+    bars.close()
+    (cell,) = cells
+    wall = time.perf_counter() - start
+    _print_summary(name, cell, args.episodes, wall)
     if args.out is not None:
         from dtguided.experiments.output import write_run
 
         meta = {
-            "problem": problem.name,
-            "variant": variant,
-            "method": method.name,
+            "problem": job.problem,
+            "variant": job.pending[0],
+            "method": job.method,
             "preset": args.preset,
             "episodes": args.episodes,
-            "config": method.describe(),
+            "config": json.loads(cell.key.config),
         }
-        write_run(args.out, runs.seeds, result, meta)
+        write_run(args.out, cell, meta, wall)
         print(f"  wrote {args.out / 'episodes.csv'} and {args.out / 'run.json'}")
     return 0
 
 
-def _progress_bar(episodes: int) -> Callable[[int, int], None]:
-    from tqdm import tqdm
-
-    bar = tqdm(total=episodes, unit="ep", desc="slowest run", file=sys.stderr)
-
-    def progress(done: int, total: int) -> None:
-        bar.update(done - bar.n)
-        if done >= total:
-            bar.close()
-
-    return progress
-
-
-def _print_summary(name: str, result, episodes: int) -> None:
+def _print_summary(name: str, cell, episodes: int, wall: float) -> None:
     from dtguided.analysis.statistics import bootstrap_mean, phase_means
 
-    first, last = phase_means(result.returns)
+    first, last = phase_means(cell.returns)
     window = min(50, episodes)
-    steps = int(result.env_steps.sum())
-    print(f"\n{name}, {result.returns.shape[0]} seeds, mean return [95% CI]:")
+    steps = int(cell.env_steps.sum())
+    print(f"\n{name}, {cell.returns.shape[0]} seeds, mean return [95% CI]:")
     print(f"  first {window} episodes: {bootstrap_mean(first)}")
     print(f"  last {window} episodes:  {bootstrap_mean(last)}")
     print(
-        f"  {steps} env steps in {result.train_seconds:.1f} s "
-        f"({steps / result.train_seconds:,.0f} steps/s), compile {result.compile_seconds:.1f} s"
+        f"  {steps} env steps in {wall:.1f} s ({steps / wall:,.0f} steps/s, compile and "
+        f"start included; compile {cell.compile_seconds:.1f} s in all)"
     )
 
 
@@ -533,23 +568,21 @@ def _executor(args: argparse.Namespace, parser: argparse.ArgumentParser):
 
 
 class _GridProgress:
-    """A bar for the grid's cells and one per job in flight."""
+    """A bar for the grid's cells (``cells``) and one per chunk in flight."""
 
-    def __init__(self, total: int):
+    def __init__(self, total: int, cells: bool = True):
         from tqdm import tqdm
 
         self.tqdm = tqdm
-        self.grid = tqdm(total=total, unit="cell", desc="grid", file=sys.stderr)
+        self.grid = tqdm(total=total, unit="cell", desc="grid", file=sys.stderr) if cells else None
         self.jobs: dict[str, object] = {}
 
     def on_cell(self, key, ran: bool) -> None:
         print(f"{'stored' if ran else 'already stored'}: {key.name}", flush=True)
         self.grid.update(1)
-        bar = self.jobs.pop(key.job_name, None)
-        if bar is not None:
-            bar.close()
 
     def progress(self, name: str, done: int, episodes: int) -> None:
+        """A bar per chunk in flight (``name`` its label), closed when it is done."""
         if name not in self.jobs:
             self.jobs[name] = self.tqdm(
                 total=episodes,
@@ -560,11 +593,15 @@ class _GridProgress:
                 file=sys.stderr,
             )
         self.jobs[name].update(done - self.jobs[name].n)
+        if done >= episodes:
+            self.jobs.pop(name).close()
 
     def close(self) -> None:
         for bar in self.jobs.values():
             bar.close()
-        self.grid.close()
+        self.jobs.clear()
+        if self.grid is not None:
+            self.grid.close()
 
 
 def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:

@@ -13,8 +13,15 @@ from dataclasses import dataclass, field, replace
 from dtguided.algos.method import get_method, method_names
 from dtguided.algos.presets import check_preset
 from dtguided.experiments.executors import Executor, InProcessExecutor
-from dtguided.experiments.jobs import Job, cell_key, expected_cost, setting
-from dtguided.experiments.store import CellKey, Store, StoreError
+from dtguided.experiments.jobs import (
+    Job,
+    cell_key,
+    chunks,
+    expected_cost,
+    merge_cells,
+    setting,
+)
+from dtguided.experiments.store import CellData, CellKey, Store, StoreError
 from dtguided.plugins import loaded_plugins
 from dtguided.problems.problem import Problem, get_problem
 
@@ -161,19 +168,53 @@ def run_grid(
 ) -> None:
     """Run every cell of ``spec`` not yet in ``store``; only this process writes the store.
 
-    ``on_cell(key, ran)`` is called once per cell (``ran`` False when it was already stored),
-    right after a ran cell is committed; ``progress(job_name, episodes_done, episodes)``
-    reports the jobs in flight.
+    Jobs run as chunks of seeds (:func:`~dtguided.experiments.jobs.chunks`), largest first; a
+    cell is written, in one transaction, once all its chunks are back. ``on_cell(key, ran)``
+    is called once per cell (``ran`` False when it was already stored), right after a ran cell
+    is committed; ``progress(label, episodes_done, episodes)`` reports the chunks in flight.
     """
     todo, done = plan(spec, store)
     for key in done:
         if on_cell is not None:
             on_cell(key, False)
-    for cells in (executor or InProcessExecutor()).run(todo, progress):
-        for cell in cells:
+    pieces = sorted((c for job in todo for c in chunks(job)), key=expected_cost, reverse=True)
+    collect = CellCollector(todo)
+    for cells in (executor or InProcessExecutor()).run(pieces, progress):
+        for cell in collect.add(cells):
             store.write_cell(cell)
             if on_cell is not None:
                 on_cell(cell.key, True)
+
+
+class CellCollector:
+    """Joins the chunks' partial cells of ``jobs`` into whole cells as the last chunk of each
+    arrives (chunks come back in any order)."""
+
+    def __init__(self, jobs: Sequence[Job]):
+        self.parts: dict[CellKey, list[CellData]] = {}
+        self.expected: dict[CellKey, int] = {}
+        self.order: dict[CellKey, tuple[int, ...]] = {}
+        for job in jobs:
+            for variant in job.pending:
+                whole = _without_seeds(cell_key(job, variant))
+                self.expected[whole] = len(chunks(job))
+                self.order[whole] = job.seeds
+
+    def add(self, cells: Sequence[CellData]) -> list[CellData]:
+        """The cells that ``cells`` (one chunk's) complete, whole."""
+        finished = []
+        for cell in cells:
+            whole = _without_seeds(cell.key)
+            self.parts.setdefault(whole, []).append(cell)
+            if len(self.parts[whole]) == self.expected[whole]:
+                position = self.order[whole].index
+                parts = sorted(self.parts.pop(whole), key=lambda c: position(c.key.seeds[0]))
+                finished.append(merge_cells(parts))
+        return finished
+
+
+def _without_seeds(key: CellKey) -> CellKey:
+    return replace(key, seeds=())
 
 
 def parse_variants(text: str) -> tuple[int, ...]:

@@ -2,17 +2,24 @@
 
 A *cell* is one method on one problem variant under one preset, over all seeds (the unit the
 store keeps); a *run* is one seed of a cell. A *job* trains the pending cells of a method on a
-problem together, all variants in one compiled program, so compile time is paid once. This is
-the worker side of the grid: :func:`execute` needs nothing but its job (it loads the job's
-plugins), so it runs in any process.
+problem together, all variants in one compiled program, so compile time is paid once. A job
+runs as *chunks* of at most :data:`CHUNK_SEEDS` consecutive seeds (:func:`chunks`), each one
+vmapped batch, whose cells :func:`merge_cells` joins again: XLA:CPU is not bitwise
+batch-size invariant, so a fixed rule for the batches, not the machine's core count, decides
+the numbers, and ``dtguided train`` and the grid give the same numbers for the same seeds.
+This is the worker side of the grid: :func:`execute` needs nothing but its job (it loads the
+job's plugins), so it runs in any process.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
 
 from dtguided.algos.method import Method, Runs, configure
 from dtguided.algos.train import train
@@ -25,6 +32,9 @@ from dtguided.problems.problem import Problem, get_problem
 #: Update epochs that an env step of a method that does not learn (the DT agent) is worth: its
 #: rollout alone (measured: benchmarks/RESULTS.md).
 ROLLOUT_EPOCHS = 0.4
+#: Seeds per vmapped batch: the measured sweet spot of one single-threaded worker per core
+#: (benchmarks/RESULTS.md: 100 seeds over two such workers).
+CHUNK_SEEDS = 50
 
 
 @dataclass(frozen=True)
@@ -40,17 +50,67 @@ class Job:
     seeds: tuple[int, ...]
     episodes: int
     plugins: tuple[str, ...] = ()
+    #: Fields of the method changed from the preset's configuration (a utility by its name):
+    #: ``dtguided train``'s options.
+    options: tuple[tuple[str, Any], ...] = ()
 
     @property
     def name(self) -> str:
         return job_name(self.problem, self.method, self.preset)
+
+    @property
+    def label(self) -> str:
+        """The name, with the seeds where the job is a chunk of a longer list."""
+        first, last = self.seeds[0], self.seeds[-1]
+        return (
+            self.name
+            if first == 0 and last == len(self.seeds) - 1
+            else (f"{self.name} seeds {first}-{last}")
+        )
+
+
+def configured(problem: Problem, method: str, preset: str, options=()) -> Method:
+    """``method`` as ``preset`` configures it on ``problem``, with ``options`` applied."""
+    changes = dict(options)
+    if "utility" in changes:
+        changes["utility"] = problem.utility_named(changes["utility"])
+    return replace(configure(method, problem, preset), **changes)
 
 
 def setting(job: Job) -> tuple[Problem, Env, Method]:
     """The job's problem, its shared env and its method as the preset configures it."""
     load_plugins(job.plugins)
     problem = get_problem(job.problem)
-    return problem, problem.env(job.variants), configure(job.method, problem, job.preset)
+    method = configured(problem, job.method, job.preset, job.options)
+    return problem, problem.env(job.variants), method
+
+
+def chunks(job: Job, size: int | None = None) -> list[Job]:
+    """The job as jobs of at most ``size`` (:data:`CHUNK_SEEDS`) consecutive seeds each."""
+    size = size or CHUNK_SEEDS
+    return [replace(job, seeds=job.seeds[i : i + size]) for i in range(0, len(job.seeds), size)]
+
+
+def merge_cells(parts: Sequence[CellData]) -> CellData:
+    """One cell from its chunks' cells (in seed order): runs concatenated, costs summed."""
+    first = parts[0]
+    if len(parts) == 1:
+        return first
+    seeds = tuple(s for part in parts for s in part.key.seeds)
+
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([getattr(part, name) for part in parts])
+
+    arrays = ("returns", "lengths", "guidance_weights", "end_steps", "wall_times")
+    return replace(
+        first,
+        key=replace(first.key, seeds=seeds),
+        **{name: joined(name) for name in (*arrays, "env_steps", "pretrain_steps")},
+        wall_seconds=sum(part.wall_seconds for part in parts),
+        compile_seconds=sum(part.compile_seconds for part in parts),
+        pretrain_seconds=sum(part.pretrain_seconds for part in parts),
+        notes={name: np.concatenate([part.notes[name] for part in parts]) for name in first.notes},
+    )
 
 
 def cell_key(job: Job, variant: int | None, method: Method | None = None) -> CellKey:
@@ -79,7 +139,7 @@ def execute(job: Job, progress: Callable[[str, int, int], None] | None = None) -
     """Train the job's pending cells in one program; each cell's share of the wall time is in
     proportion to its env steps."""
     runs = job_runs(job)
-    report = None if progress is None else (lambda d, t: progress(job.name, d, t))
+    report = None if progress is None else (lambda d, t: progress(job.label, d, t))
     start = time.perf_counter()
     result = train(runs, report)
     wall = time.perf_counter() - start

@@ -7,7 +7,6 @@ import json
 import os
 import platform
 import tempfile
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +14,7 @@ import jax
 import numpy as np
 
 import dtguided
-from dtguided.algos.train import TrainResult
+from dtguided.experiments.store import CellData
 
 EPISODE_COLUMNS = (
     "seed",
@@ -65,40 +64,42 @@ def _atomic_write(path: Path, write) -> None:
     os.replace(handle.name, path)
 
 
-def write_run(path: Path, seeds: Sequence[int], result: TrainResult, meta: dict[str, Any]) -> None:
-    """Episodes as CSV, config/costs/versions as JSON; each file appears whole or not at all."""
+def write_run(path: Path, cell: CellData, meta: dict[str, Any], wall_seconds: float) -> None:
+    """Episodes as CSV, config/costs/versions as JSON; each file appears whole or not at all.
+    ``wall_seconds``: the whole command's; the cell's own costs are summed over its chunks."""
     path.mkdir(parents=True, exist_ok=True)
 
     def episodes(handle) -> None:
         writer = csv.writer(handle)
         writer.writerow(EPISODE_COLUMNS)
-        for run, seed in enumerate(seeds):
-            for episode in range(result.returns.shape[1]):
+        for run, seed in enumerate(cell.key.seeds):
+            for episode in range(cell.returns.shape[1]):
                 writer.writerow(
                     (
                         seed,
                         episode,
-                        f"{result.returns[run, episode]:.6g}",
-                        result.lengths[run, episode],
-                        f"{result.guidance_weights[run, episode]:.6g}",
-                        result.end_steps[run, episode],
-                        f"{result.wall_times[run, episode]:.4f}",
+                        f"{cell.returns[run, episode]:.6g}",
+                        cell.lengths[run, episode],
+                        f"{cell.guidance_weights[run, episode]:.6g}",
+                        cell.end_steps[run, episode],
+                        f"{cell.wall_times[run, episode]:.4f}",
                     )
                 )
 
     info = {
         **meta,
-        "seeds": list(seeds),
-        "env_steps": result.env_steps.tolist(),
-        "pretrain_steps": result.pretrain_steps.tolist(),
-        "pretrain_seconds": result.pretrain_seconds,
+        "seeds": list(cell.key.seeds),
+        "env_steps": cell.env_steps.tolist(),
+        "pretrain_steps": cell.pretrain_steps.tolist(),
+        "pretrain_seconds": cell.pretrain_seconds,
         "notes": {
             name: [None if np.isnan(v) else float(v) for v in values]
-            for name, values in result.notes.items()
+            for name, values in cell.notes.items()
         },
-        "compile_seconds": result.compile_seconds,
-        "train_seconds": result.train_seconds,
-        "versions": versions(),
+        "compile_seconds": cell.compile_seconds,
+        "train_seconds": cell.wall_seconds,
+        "wall_seconds": wall_seconds,
+        "versions": cell.versions,
     }
     _atomic_write(path / "episodes.csv", episodes)
     _atomic_write(path / "run.json", lambda handle: json.dump(info, handle, indent=2))

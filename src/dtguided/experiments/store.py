@@ -100,10 +100,6 @@ class CellKey:
         variant = "" if self.variant is None else f" {self.variant}"
         return f"{self.method} on {self.problem}{variant} ({self.preset})"
 
-    @property
-    def job_name(self) -> str:
-        return job_name(self.problem, self.method, self.preset)
-
 
 @dataclass
 class CellData:
