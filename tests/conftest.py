@@ -1,4 +1,6 @@
-"""Shared helpers: a breadth-first search over a maze's openings (the independent reference)."""
+"""Shared helpers: a breadth-first search over a maze's openings (the independent reference),
+and the suite's own folders for what the code would otherwise write outside the test's
+temporary folders (IL PPO's expert cache, Stable-Baselines3's logger folders)."""
 
 from __future__ import annotations
 
@@ -21,6 +23,17 @@ def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:
                 paths[(x + dx, y + dy)] = [*paths[(x, y)], a]
                 queue.append((x + dx, y + dy))
     return paths
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_folders(tmp_path_factory):
+    """``DTGUIDED_CACHE`` and ``SB3_LOGDIR`` (SB3 makes a folder in the system's temporary
+    directory at every ``learn`` otherwise) in this session's temporary folder; subprocesses
+    inherit them."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("DTGUIDED_CACHE", str(tmp_path_factory.mktemp("dtguided-cache")))
+        patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3-logs")))
+        yield
 
 
 @pytest.fixture

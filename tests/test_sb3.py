@@ -131,6 +131,20 @@ def test_distillation_adds_the_gradient_of_the_kl_to_the_fused_policy():
         torch.testing.assert_close(ours, plain_grad + extra, atol=1e-6, rtol=1e-5)
 
 
+def test_learning_writes_nothing_in_the_system_temporary_folder():
+    """SB3 makes a logger folder per ``learn`` in the system's temporary directory unless
+    ``SB3_LOGDIR`` says otherwise; the suite points it at its own folder (conftest)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    system = Path(tempfile.gettempdir())
+    before = set(system.glob("SB3-*"))
+    DTGuidedPPO("MlpPolicy", _cartpole(), utility=batched(cartpole_utility), n_steps=64).learn(64)
+    assert set(system.glob("SB3-*")) == before
+    assert Path(os.environ["SB3_LOGDIR"]).is_relative_to(Path(tempfile.gettempdir()))
+
+
 def test_utility_of_the_wrong_shape_is_named():
     model = DTGuidedPPO(
         "MlpPolicy", _cartpole(), utility=lambda obs: np.zeros((len(obs), 3)), seed=0, device="cpu"
