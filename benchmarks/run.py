@@ -17,6 +17,7 @@ import jax
 
 from dtguided.algos.method import Runs, configure
 from dtguided.algos.train import compile_iteration, init_runs, stack_runs
+from dtguided.experiments.executors import available_cores
 from dtguided.experiments.grid import GridSpec, default_problems, run_grid
 from dtguided.experiments.output import versions
 from dtguided.experiments.store import Store
@@ -120,7 +121,7 @@ def process_rate(kind: str, seeds: int, iterations: int, repeats: int) -> dict:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from dtguided.experiments.executors import available_cores, pin_worker
+    from dtguided.experiments.executors import pin_worker
 
     cores = available_cores()
     context = multiprocessing.get_context("spawn")
@@ -177,6 +178,33 @@ def grid_cost(spec: GridSpec) -> dict:
         wall = time.perf_counter() - start
         steps = int(store.cells()["env_steps"].sum())
     return {"seconds": wall, "env_steps": steps}
+
+
+def train_command(seeds: int, episodes: int, workers: int) -> dict:
+    """``dtguided train`` (PPO, cart pole) as a user runs it: a whole process, imports, compile
+    and worker start included; env steps from its ``run.json``."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        command = [sys.executable, "-m", "dtguided.cli", "train", "--env", "cartpole"]
+        command += ["--agent", "ppo", "--seeds", str(seeds), "--episodes", str(episodes)]
+        command += ["--workers", str(workers), "--out", folder]
+        start = time.perf_counter()
+        subprocess.run(command, check=True, capture_output=True)
+        wall = time.perf_counter() - start
+        steps = sum(json.loads((Path(folder) / "run.json").read_text())["env_steps"])
+    return {"seconds": wall, "steps_per_s": steps / wall}
+
+
+def available(name: str) -> bool:
+    try:
+        get_problem(name).check_available()
+    except ValueError:
+        return False
+    return True
 
 
 def machine() -> str:
@@ -244,6 +272,27 @@ def main(argv: list[str] | None = None) -> int:
         note(
             f"ratio engine {seeds_main} seeds, one process per core / SB3",
             f"{split['steps_per_s'] / sb3_rate:.1f}x",
+        )
+    train_seeds, train_episodes = (4, 5) if tiny else (100, 500)
+    counts = (1,) if tiny else (1, len(available_cores()))
+    whole = {w: train_command(train_seeds, train_episodes, w) for w in counts}
+    for workers, measured in whole.items():
+        note(
+            f"dtguided train, PPO, cart pole, {train_seeds} seeds x {train_episodes} episodes, "
+            f"{workers} worker(s), whole process",
+            f"{measured['steps_per_s']:,.0f} steps/s ({measured['seconds']:.0f} s)"
+            + ("" if sb3 is None else f", {measured['steps_per_s'] / sb3_rate:.1f}x SB3"),
+        )
+    news = [("acrobot",), ("mountaincar",), ("catch",), ("fourrooms",), ("breakout",)]
+    for name, *variants in [] if tiny else [*news, ("maze", 16), ("maze", 32)]:
+        if not available(name):
+            note(f"engine PPO, {name}", "needs the extra dtguided[gymnax]")
+            continue
+        rate = engine_rate(Setting(name, *variants), "ppo", seeds_main, 1, repeats)
+        shown = name if not variants else f"{variants[0]}x{variants[0]} maze"
+        note(
+            f"engine PPO, {shown}, {seeds_main} seeds",
+            f"{rate['steps_per_s']:,.0f} steps/s (compile {rate['compile_s']:.1f} s)",
         )
     for problem, label in (
         ((cart, "cart pole"),) if tiny else ((cart, "cart pole"), (maze, "8x8 maze"))
