@@ -166,6 +166,63 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
     return "\n".join(lines)
 
 
+#: The paper grid's DT-guided PPO cells, and the configuration the paper preset had before this
+#: study chose distillation.
+GRID_CELLS = {"cartpole": (None,), "maze": (3, 4, 5, 6, 7, 8)}
+PREVIOUS_DEFAULT = {"distillation": 0.0}
+
+
+def previous_default(out: Path, seeds: int = 100, episodes: int = 500) -> None:
+    """DT-guided PPO as the paper preset had it before the study, on the paper grid's cells,
+    batched as the stored grid's jobs were (all seeds, all maze sizes in one program): its
+    records equal the stored grid's (``docs/reproduction.md``); ``out/{problem}.npz``."""
+    out.mkdir(parents=True, exist_ok=True)
+    for name, variants in GRID_CELLS.items():
+        problem = get_problem(name)
+        method = replace(configure("dt-ppo", problem, "paper"), **PREVIOUS_DEFAULT)
+        result = train(problem.runs(method, range(seeds), episodes, variants))
+        np.savez_compressed(
+            out / f"{name}.npz",
+            returns=result.returns.reshape(len(variants), seeds, episodes),
+            guidance_weights=result.guidance_weights.reshape(len(variants), seeds, episodes),
+        )
+        print(f"{name}: {result.returns.mean():.3f}", flush=True)
+
+
+def compare_with_grid(store_folder: Path, previous: Path) -> str:
+    """A markdown table per grid cell: the grid's DT-guided PPO (the new default) against
+    :func:`previous_default`'s, same seeds (same mazes): mean return, paired difference,
+    withdrawal dip, each with its 95% CI."""
+    from dtguided.analysis.results import cells_from, find
+    from dtguided.experiments.store import Store
+
+    with Store(store_folder, read_only=True) as store:
+        cells = cells_from(store.episodes())
+    lines = [
+        "| cell | previous (distillation 0) | new (distillation 1) | paired difference | "
+        "dip, previous | dip, new |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, variants in GRID_CELLS.items():
+        problem = get_problem(name)
+        digits = 1 if problem.return_range[1] - problem.return_range[0] >= 50 else 3
+        with np.load(previous / f"{name}.npz") as old:
+            old_returns, old_weights = old["returns"], old["guidance_weights"]
+        for i, variant in enumerate(variants):
+            new = find(cells, name, "dt-ppo", "paper", variant)
+            before, after = old_returns[i], new.returns
+            estimates = [
+                bootstrap_mean(before.mean(axis=1)),
+                bootstrap_mean(after.mean(axis=1)),
+                bootstrap_mean(after.mean(axis=1) - before.mean(axis=1)),
+                bootstrap_dip(before, old_weights[i]),
+                bootstrap_dip(after, new.guidance_weights),
+            ]
+            shown = " | ".join(_interval(vars(e), digits) for e in estimates)
+            lines.append(f"| {problem.cell_name(variant)} | {shown} |")
+    return "\n".join(lines)
+
+
 def _interval(estimate: dict, digits: int) -> str:
     mean, low, high = (f"{estimate[k]:.{digits}f}" for k in ("mean", "low", "high"))
     return f"{mean} [{low}, {high}]"
@@ -189,9 +246,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--summarise", action="store_true", help="only summarise the records already in --out"
     )
+    parser.add_argument(
+        "--previous-default",
+        action="store_true",
+        help="train the paper grid's DT-guided PPO cells as the preset had them before the "
+        "study (distillation 0) into --out",
+    )
+    parser.add_argument(
+        "--compare-grid",
+        type=Path,
+        metavar="STORE_DIR",
+        help="compare a grid's DT-guided PPO cells with the --previous-default ones in --out",
+    )
     args = parser.parse_args(argv)
     if args.summarise:
         print(summarise(args.out))
+        return 0
+    if args.previous_default:
+        previous_default(args.out, args.seeds, args.episodes)
+        return 0
+    if args.compare_grid is not None:
+        print(compare_with_grid(args.compare_grid, args.out))
         return 0
     args.checkpoints = [int(c) for c in args.checkpoints.split(",") if c]
     args.out.mkdir(parents=True, exist_ok=True)
