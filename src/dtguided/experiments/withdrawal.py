@@ -166,60 +166,61 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
     return "\n".join(lines)
 
 
-#: The paper grid's DT-guided PPO cells, and the configuration the paper preset had before this
-#: study chose distillation.
+#: The paper grid's DT-guided PPO cells.
 GRID_CELLS = {"cartpole": (None,), "maze": (3, 4, 5, 6, 7, 8)}
-PREVIOUS_DEFAULT = {"distillation": 0.0}
 
 
-def previous_default(out: Path, seeds: int = 100, episodes: int = 500) -> None:
-    """DT-guided PPO as the paper preset had it before the study, on the paper grid's cells,
-    batched as the stored grid's jobs were (all seeds, all maze sizes in one program): its
-    records equal the stored grid's (``docs/reproduction.md``); ``out/{problem}.npz``."""
+def grid_variant(variant: str, out: Path, seeds: int = 100, episodes: int = 500) -> None:
+    """An update variant of DT-guided PPO (``stored`` is the paper preset's before the study)
+    on the paper grid's cells, batched as the stored grid's jobs were (all seeds, all maze
+    sizes in one program, so ``stored``'s records are the stored grid's:
+    ``docs/reproduction.md``); ``out/{variant}-{problem}.npz``."""
     out.mkdir(parents=True, exist_ok=True)
     for name, variants in GRID_CELLS.items():
         problem = get_problem(name)
-        method = replace(configure("dt-ppo", problem, "paper"), **PREVIOUS_DEFAULT)
+        method = replace(configure("dt-ppo", problem, "paper"), **VARIANTS[variant])
         result = train(problem.runs(method, range(seeds), episodes, variants))
         np.savez_compressed(
-            out / f"{name}.npz",
+            out / f"{variant}-{name}.npz",
             returns=result.returns.reshape(len(variants), seeds, episodes),
             guidance_weights=result.guidance_weights.reshape(len(variants), seeds, episodes),
         )
-        print(f"{name}: {result.returns.mean():.3f}", flush=True)
+        print(f"{variant} on {name}: {result.returns.mean():.3f}", flush=True)
 
 
-def compare_with_grid(store_folder: Path, previous: Path) -> str:
-    """A markdown table per grid cell: the grid's DT-guided PPO (the new default) against
-    :func:`previous_default`'s, same seeds (same mazes): mean return, paired difference,
-    withdrawal dip, each with its 95% CI."""
+def compare_with_grid(store_folder: Path, folder: Path, variants: list[str]) -> str:
+    """A markdown table per grid cell: the grid's DT-guided PPO (the preset's default) and
+    :func:`grid_variant`'s ``variants``, same seeds (same mazes): mean return with the paired
+    difference to the grid's, and the withdrawal dip, each with its 95% CI."""
     from dtguided.analysis.results import cells_from, find
     from dtguided.experiments.store import Store
 
     with Store(store_folder, read_only=True) as store:
         cells = cells_from(store.episodes())
-    lines = [
-        "| cell | previous (distillation 0) | new (distillation 1) | paired difference | "
-        "dip, previous | dip, new |",
-        "|---|---|---|---|---|---|",
-    ]
-    for name, variants in GRID_CELLS.items():
+    header = ["cell", "grid: mean", "grid: dip"]
+    for variant in variants:
+        header += [f"{variant}: mean", f"{variant}: grid minus it", f"{variant}: dip"]
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    for name, sizes in GRID_CELLS.items():
         problem = get_problem(name)
         digits = 1 if problem.return_range[1] - problem.return_range[0] >= 50 else 3
-        with np.load(previous / f"{name}.npz") as old:
-            old_returns, old_weights = old["returns"], old["guidance_weights"]
-        for i, variant in enumerate(variants):
-            new = find(cells, name, "dt-ppo", "paper", variant)
-            before, after = old_returns[i], new.returns
-            estimates = [
-                bootstrap_mean(before.mean(axis=1)),
-                bootstrap_mean(after.mean(axis=1)),
-                bootstrap_mean(after.mean(axis=1) - before.mean(axis=1)),
-                bootstrap_dip(before, old_weights[i]),
-                bootstrap_dip(after, new.guidance_weights),
-            ]
+        others = {}
+        for variant in variants:
+            with np.load(folder / f"{variant}-{name}.npz") as arrays:
+                others[variant] = (arrays["returns"], arrays["guidance_weights"])
+        for i, size in enumerate(sizes):
+            grid = find(cells, name, "dt-ppo", "paper", size)
+            means = grid.returns.mean(axis=1)
+            estimates = [bootstrap_mean(means), bootstrap_dip(grid.returns, grid.guidance_weights)]
+            for returns, weights in others.values():
+                theirs = returns[i].mean(axis=1)
+                estimates += [
+                    bootstrap_mean(theirs),
+                    bootstrap_mean(means - theirs),
+                    bootstrap_dip(returns[i], weights[i]),
+                ]
             shown = " | ".join(_interval(vars(e), digits) for e in estimates)
-            lines.append(f"| {problem.cell_name(variant)} | {shown} |")
+            lines.append(f"| {problem.cell_name(size)} | {shown} |")
     return "\n".join(lines)
 
 
@@ -247,26 +248,26 @@ def main(argv: list[str] | None = None) -> int:
         "--summarise", action="store_true", help="only summarise the records already in --out"
     )
     parser.add_argument(
-        "--previous-default",
-        action="store_true",
-        help="train the paper grid's DT-guided PPO cells as the preset had them before the "
-        "study (distillation 0) into --out",
+        "--grid-variant",
+        choices=[v for v in VARIANTS if VARIANTS[v] is not None],
+        help="train the paper grid's DT-guided PPO cells with this update variant into --out",
     )
     parser.add_argument(
         "--compare-grid",
         type=Path,
         metavar="STORE_DIR",
-        help="compare a grid's DT-guided PPO cells with the --previous-default ones in --out",
+        help="compare a grid's DT-guided PPO cells with the --variants trained by "
+        "--grid-variant into --out",
     )
     args = parser.parse_args(argv)
     if args.summarise:
         print(summarise(args.out))
         return 0
-    if args.previous_default:
-        previous_default(args.out, args.seeds, args.episodes)
+    if args.grid_variant is not None:
+        grid_variant(args.grid_variant, args.out, args.seeds, args.episodes)
         return 0
     if args.compare_grid is not None:
-        print(compare_with_grid(args.compare_grid, args.out))
+        print(compare_with_grid(args.compare_grid, args.out, args.variants.split(",")))
         return 0
     args.checkpoints = [int(c) for c in args.checkpoints.split(",") if c]
     args.out.mkdir(parents=True, exist_ok=True)
