@@ -193,18 +193,12 @@ def train_command(seeds: int, episodes: int, workers: int) -> dict:
         command += ["--agent", "ppo", "--seeds", str(seeds), "--episodes", str(episodes)]
         command += ["--workers", str(workers), "--out", folder]
         start = time.perf_counter()
-        subprocess.run(command, check=True, capture_output=True)
+        finished = subprocess.run(command, capture_output=True, text=True)
         wall = time.perf_counter() - start
+        if finished.returncode != 0:
+            raise RuntimeError(f"{' '.join(command)} failed:\n{finished.stderr}")
         steps = sum(json.loads((Path(folder) / "run.json").read_text())["env_steps"])
     return {"seconds": wall, "steps_per_s": steps / wall}
-
-
-def available(name: str) -> bool:
-    try:
-        get_problem(name).check_available()
-    except ValueError:
-        return False
-    return True
 
 
 def machine() -> str:
@@ -285,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     news = [("acrobot",), ("mountaincar",), ("catch",), ("fourrooms",), ("breakout",)]
     for name, *variants in [] if tiny else [*news, ("maze", 16), ("maze", 32)]:
-        if not available(name):
+        if get_problem(name).missing() is not None:
             note(f"engine PPO, {name}", "needs the extra dtguided[gymnax]")
             continue
         rate = engine_rate(Setting(name, *variants), "ppo", seeds_main, 1, repeats)

@@ -356,3 +356,20 @@ def test_maze_sizes_share_an_env_per_size_bucket():
     planned = list(jobs(spec))
     assert [job.pending for job in planned] == [(3,), (12,), (20,)]
     assert [setting(job)[1].max_size for job in planned] == [3, 12, 20]
+
+
+def test_a_store_holding_a_cell_of_another_configuration_is_refused(tmp_path):
+    """Resuming into a store whose DT agent cell has other seeds (or another configuration:
+    an earlier default) would leave two cells the report cannot tell apart: refused."""
+    from dtguided.experiments.grid import GridSpec, run_grid
+    from dtguided.experiments.store import Store, StoreError
+
+    def spec(seeds):
+        return GridSpec(seeds=seeds, episodes=2, problems={"cartpole": (None,)}, methods=("dt",))
+
+    with Store(tmp_path) as store:
+        run_grid(spec((0,)), store)
+        with pytest.raises(StoreError, match=r"already holds dt on cartpole \(paper\)"):
+            run_grid(spec((0, 1)), store)
+        assert len(store.cells()) == 1
+        run_grid(spec((0,)), store)  # the same grid resumes as before

@@ -357,10 +357,9 @@ def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             else f"  {variants.name} {variants.low}..{variants.high} ({variants.flag}, "
             f"default {variants.default}, grid {','.join(map(str, variants.grid))})"
         )
-        try:
-            problem.check_available()
-        except ValueError as missing:
-            shown += f"  (unavailable: {str(missing).split(': ', 1)[-1]})"
+        missing = problem.missing()
+        if missing is not None:
+            shown += f"  (unavailable: {missing})"
         print(f"  {name:<12} {problem.label}{shown}")
         print(f"  {'':<12} utilities: {', '.join(problem.utilities())}")
     print("methods:")
@@ -493,10 +492,12 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             cells += collect.add(part)
     except GridJobError as failed:
         bars.close()
-        error = failed.failures[0][1]
-        if isinstance(error, ValueError):  # a utility of the wrong shape, found before training
-            parser.error(str(error))
-        print(f"dtguided train: error: {error}", file=sys.stderr)
+        errors = [error for _, error in failed.failures]
+        bad_input = [e for e in errors if isinstance(e, ValueError)]
+        if bad_input:  # a utility of the wrong shape, found before training
+            parser.error(str(bad_input[0]))
+        for error in dict.fromkeys(str(e) for e in errors):
+            print(f"dtguided train: error: {error}", file=sys.stderr)
         return 1
     except ValueError as error:
         bars.close()

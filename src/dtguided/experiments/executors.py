@@ -143,10 +143,7 @@ class GridJobError(RuntimeError):
 
     def __init__(self, failures: list[tuple[Job, BaseException]]):
         self.failures = failures
-        lines = [
-            f"{job.name} {list(job.pending)}: {type(error).__name__}: {error}"
-            for job, error in failures
-        ]
+        lines = [f"{job.label}: {type(error).__name__}: {error}" for job, error in failures]
         super().__init__(f"{len(failures)} job(s) failed: " + "; ".join(lines))
 
 
@@ -197,7 +194,7 @@ class RayExecutor:
                     failures.append((job, getattr(error, "cause", None) or error))
                     continue
                 if progress is not None:
-                    progress(job.name, job.episodes, job.episodes)
+                    progress(job.label, job.episodes, job.episodes)
                 yield outcomes
         if failures:
             raise GridJobError(failures)

@@ -140,8 +140,10 @@ def count_cells(spec: GridSpec) -> int:
 
 def plan(spec: GridSpec, store: Store) -> tuple[list[Job], list[CellKey]]:
     """The jobs still to run (their pending cells only), largest :func:`expected_cost` first,
-    and the keys of the cells already stored. A store migrated from an older schema is refused
-    (StoreError): its cells cannot be matched to this code's configurations."""
+    and the keys of the cells already stored. A store migrated from an older schema, or one
+    that holds a pending cell's problem, variant, method and preset under another key, is
+    refused (StoreError): a cell cannot be matched to this code's configuration, or the report
+    could not tell two apart."""
     if not store.resumable:
         raise StoreError(
             f"results store {str(store.file)!r} was migrated from an older dtguided: it can be "
@@ -153,6 +155,13 @@ def plan(spec: GridSpec, store: Store) -> tuple[list[Job], list[CellKey]]:
         keys = {variant: cell_key(job, variant, method) for variant in job.pending}
         pending = tuple(v for v in job.pending if not store.has_cell(keys[v]))
         done += [keys[v] for v in job.pending if v not in pending]
+        for variant in pending:
+            if store.holds_another(keys[variant]):
+                raise StoreError(
+                    f"results store {str(store.file)!r} already holds {keys[variant].name} "
+                    "from another configuration, seeds or episodes (an earlier dtguided, or "
+                    "another command); use another --out folder"
+                )
         if pending:
             todo.append(replace(job, pending=pending))
     todo.sort(key=expected_cost, reverse=True)
@@ -195,8 +204,9 @@ class CellCollector:
         self.expected: dict[CellKey, int] = {}
         self.order: dict[CellKey, tuple[int, ...]] = {}
         for job in jobs:
+            method = setting(job)[2]
             for variant in job.pending:
-                whole = _without_seeds(cell_key(job, variant))
+                whole = _without_seeds(cell_key(job, variant, method))
                 self.expected[whole] = len(chunks(job))
                 self.order[whole] = job.seeds
 

@@ -6,7 +6,8 @@ problem together, all variants in one compiled program, so compile time is paid 
 runs as *chunks* of at most :data:`CHUNK_SEEDS` consecutive seeds (:func:`chunks`), each one
 vmapped batch, whose cells :func:`merge_cells` joins again: XLA:CPU is not bitwise
 batch-size invariant, so a fixed rule for the batches, not the machine's core count, decides
-the numbers, and ``dtguided train`` and the grid give the same numbers for the same seeds.
+the numbers, and ``dtguided train`` and the grid give the same numbers for the same list of
+seeds.
 This is the worker side of the grid: :func:`execute` needs nothing but its job (it loads the
 job's plugins), so it runs in any process.
 """
@@ -60,13 +61,9 @@ class Job:
 
     @property
     def label(self) -> str:
-        """The name, with the seeds where the job is a chunk of a longer list."""
-        first, last = self.seeds[0], self.seeds[-1]
-        return (
-            self.name
-            if first == 0 and last == len(self.seeds) - 1
-            else (f"{self.name} seeds {first}-{last}")
-        )
+        """The name with the variants and seeds: a chunk's, in progress bars and errors."""
+        variants = "" if self.pending == (None,) else f" {list(self.pending)}"
+        return f"{self.name}{variants} seeds {self.seeds[0]}-{self.seeds[-1]}"
 
 
 def configured(problem: Problem, method: str, preset: str, options=()) -> Method:

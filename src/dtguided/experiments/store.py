@@ -261,6 +261,16 @@ class Store:
         row = self.con.execute("SELECT 1 FROM cells WHERE cell_hash = ?", [key.hash]).fetchone()
         return row is not None
 
+    def holds_another(self, key: CellKey) -> bool:
+        """Whether a cell of the same problem, variant, method and preset with another key
+        (configuration, seeds or episodes) is stored: the report could not tell them apart."""
+        row = self.con.execute(
+            "SELECT 1 FROM cells WHERE problem = ? AND variant IS NOT DISTINCT FROM ? "
+            "AND method = ? AND preset = ? AND cell_hash != ?",
+            [key.problem, key.variant, key.method, key.preset, key.hash],
+        ).fetchone()
+        return row is not None
+
     def write_cell(self, data: CellData) -> None:
         """The cell's row, its runs and their episodes, in one transaction."""
         runs = _runs_frame(data)

@@ -210,6 +210,14 @@ def compare_with_grid(store_folder: Path, folder: Path, variants: list[str]) -> 
                 others[variant] = (arrays["returns"], arrays["guidance_weights"])
         for i, size in enumerate(sizes):
             grid = find(cells, name, "dt-ppo", "paper", size)
+            if grid is None:
+                raise ValueError(f"the store has no DT-guided PPO cell on {name} {size or ''}")
+            for variant, (returns, _) in others.items():
+                if returns[i].shape != grid.returns.shape:
+                    raise ValueError(
+                        f"{variant} on {name} has runs x episodes {returns[i].shape}, the "
+                        f"grid's cell {grid.returns.shape}: not the same seeds and episodes"
+                    )
             means = grid.returns.mean(axis=1)
             estimates = [bootstrap_mean(means), bootstrap_dip(grid.returns, grid.guidance_weights)]
             for returns, weights in others.values():
@@ -240,7 +248,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--seeds", type=int, default=100)
-    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument(
+        "--episodes", type=int, help="(default 300; with --grid-variant the grid's 500)"
+    )
     parser.add_argument("--checkpoints", default="40,80,120,160,200")
     parser.add_argument("--evaluation-episodes", type=int, default=10)
     parser.add_argument("--out", type=Path, required=True)
@@ -264,11 +274,13 @@ def main(argv: list[str] | None = None) -> int:
         print(summarise(args.out))
         return 0
     if args.grid_variant is not None:
-        grid_variant(args.grid_variant, args.out, args.seeds, args.episodes)
+        grid_variant(args.grid_variant, args.out, args.seeds, args.episodes or 500)
         return 0
     if args.compare_grid is not None:
-        print(compare_with_grid(args.compare_grid, args.out, args.variants.split(",")))
+        variants = [v for v in args.variants.split(",") if VARIANTS.get(v) is not None]
+        print(compare_with_grid(args.compare_grid, args.out, variants))
         return 0
+    args.episodes = args.episodes or 300
     args.checkpoints = [int(c) for c in args.checkpoints.split(",") if c]
     args.out.mkdir(parents=True, exist_ok=True)
     for variant in args.variants.split(","):

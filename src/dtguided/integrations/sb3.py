@@ -96,6 +96,10 @@ class Guide:
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_log_prob": None}  # a jitted function does not pickle
 
+    def __setstate__(self, state: dict) -> None:
+        # A model saved before distillation existed trained without it: keep it so.
+        self.__dict__.update({"distillation": 0.0, **state})
+
     def weight(self, env_steps: int, minibatches: int) -> float:
         return float(self.schedule.weight(env_steps, minibatches))
 

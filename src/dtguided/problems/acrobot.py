@@ -12,14 +12,14 @@ import jax
 import jax.numpy as jnp
 
 from dtguided.guidance.utilities import stateless
-from dtguided.problems.gymnax import GymnaxProblem
+from dtguided.problems.gymnax import GymnaxProblem, signed_preference
 from dtguided.problems.problem import register_problem
 
 
 def _pump_energy(obs: jax.Array, env_params) -> jax.Array:
     del env_params
-    turning = jnp.tanh(obs[5])  # [cos1, sin1, cos2, sin2, velocity1, velocity2]
-    return jnp.stack([-turning, jnp.zeros_like(turning), turning])  # torque -1, 0, +1
+    # obs: [cos1, sin1, cos2, sin2, velocity1, velocity2]; actions: torque -1, 0, +1
+    return signed_preference(jnp.tanh(obs[5]))
 
 
 acrobot_utility = stateless(_pump_energy, "acrobot-pump-energy")

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from dtguided.guidance.utilities import stateless
-from dtguided.problems.gymnax import GymnaxProblem
+from dtguided.problems.gymnax import GymnaxProblem, toward
 from dtguided.problems.problem import register_problem
 
 SIDE = 10
@@ -26,8 +26,7 @@ def _under_the_ball(obs: jax.Array, env_params) -> jax.Array:
     board = obs.reshape(SIDE, SIDE, 4)
     ball = jnp.argmax(board[:, :, BALL].max(axis=0))
     paddle = jnp.argmax(board[-1, :, PADDLE])
-    moved = jnp.clip(paddle + PADDLE_MOVES, 0, SIDE - 1)
-    return -jnp.abs(moved - ball).astype(jnp.float32)
+    return toward(paddle, ball, PADDLE_MOVES, SIDE)
 
 
 breakout_utility = stateless(_under_the_ball, "breakout-under-the-ball")

@@ -10,10 +10,12 @@ import jax
 import jax.numpy as jnp
 
 from dtguided.guidance.utilities import stateless
-from dtguided.problems.gymnax import GymnaxProblem
+from dtguided.problems.gymnax import GymnaxProblem, toward
 from dtguided.problems.problem import register_problem
 
 ROWS, COLUMNS = 10, 5
+#: Each action's move of the paddle: left, stay, right.
+PADDLE_MOVES = jnp.array([-1, 0, 1])
 
 
 def _toward_the_ball(obs: jax.Array, env_params) -> jax.Array:
@@ -21,8 +23,7 @@ def _toward_the_ball(obs: jax.Array, env_params) -> jax.Array:
     board = obs.reshape(ROWS, COLUMNS)  # 1 at the ball and at the paddle (bottom row)
     ball = jnp.argmax(board[:-1].max(axis=0))
     paddle = jnp.argmax(board[-1])
-    moved = jnp.clip(paddle + jnp.arange(3) - 1, 0, COLUMNS - 1)  # left, stay, right
-    return -jnp.abs(moved - ball).astype(jnp.float32)
+    return toward(paddle, ball, PADDLE_MOVES, COLUMNS)
 
 
 catch_utility = stateless(_toward_the_ball, "catch-toward-the-ball")

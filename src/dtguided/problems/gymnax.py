@@ -2,7 +2,8 @@
 
 ``register_problem(GymnaxProblem("pendulum", "Pendulum-v1", my_utility, (-1600, 0)))`` in a
 module loaded with ``--plugin`` puts it in every command. The registered Gymnax problems
-(``acrobot``, ``mountaincar``, ``catch``, ``fourrooms``) are one module each beside this one;
+(``acrobot``, ``mountaincar``, ``catch``, ``fourrooms``, ``breakout``) are one module each
+beside this one;
 they are listed without Gymnax installed, and using one without it names the extra.
 """
 
@@ -11,10 +12,26 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import jax
+import jax.numpy as jnp
+
 from dtguided.envs.gymnax import EXTRA, GymnaxEnv, import_gymnax
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
 from dtguided.problems.problem import Problem
+
+
+def signed_preference(strength: jax.Array) -> jax.Array:
+    """``[-s, 0, s]``: the utility of actions (negative, none, positive) that prefers the
+    positive one by ``s`` (acrobot's torques, mountain car's pushes)."""
+    return jnp.stack([-strength, jnp.zeros_like(strength), strength])
+
+
+def toward(position: jax.Array, target: jax.Array, moves: jax.Array, cells: int) -> jax.Array:
+    """Minus the distance from ``target`` left after each of ``moves`` of ``position`` along a
+    row of ``cells`` (a paddle under a ball: catch, Breakout)."""
+    moved = jnp.clip(position + moves, 0, cells - 1)
+    return -jnp.abs(moved - target).astype(jnp.float32)
 
 
 class GymnaxProblem(Problem):
@@ -37,13 +54,12 @@ class GymnaxProblem(Problem):
         self.label = label or name
         self.env_kwargs = env_kwargs
 
-    def check_available(self) -> None:
+    def missing(self) -> str | None:
         try:
             import_gymnax()
-        except ImportError as error:
-            raise ValueError(
-                f"problem {self.name!r} needs Gymnax: pip install 'dtguided[{EXTRA}]'"
-            ) from error
+        except ImportError:
+            return f"Gymnax: pip install 'dtguided[{EXTRA}]'"
+        return None
 
     def env(self, variants: Sequence[int | None]) -> GymnaxEnv:
         del variants

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from dtguided.guidance.utilities import stateless
-from dtguided.problems.gymnax import GymnaxProblem
+from dtguided.problems.gymnax import GymnaxProblem, signed_preference
 from dtguided.problems.problem import register_problem
 
 #: A velocity of this size (the car's top speed is 0.07) makes the preference clear.
@@ -20,8 +20,8 @@ VELOCITY_SCALE = 0.01
 
 def _push_with_velocity(obs: jax.Array, env_params) -> jax.Array:
     del env_params
-    moving = jnp.tanh(obs[1] / VELOCITY_SCALE)  # [position, velocity]
-    return jnp.stack([-moving, jnp.zeros_like(moving), moving])  # push left, none, right
+    # obs: [position, velocity]; actions: push left, none, right
+    return signed_preference(jnp.tanh(obs[1] / VELOCITY_SCALE))
 
 
 mountaincar_utility = stateless(_push_with_velocity, "mountaincar-push-with-velocity")

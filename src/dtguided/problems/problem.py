@@ -92,9 +92,15 @@ class Problem:
             )
         return utilities[name]
 
+    def missing(self) -> str | None:
+        """What to install where the problem needs an optional extra that is missing."""
+        return None
+
     def check_available(self) -> None:
-        """Raise ValueError naming what to install, where the problem needs an optional extra
-        that is missing (called before any training)."""
+        """Raise ValueError naming what to install (called before any training)."""
+        missing = self.missing()
+        if missing is not None:
+            raise ValueError(f"problem {self.name!r} needs {missing}")
 
     def expert(self, env: Env, ppo: PPOConfig) -> Expert | None:
         """IL PPO's expert; only where ``has_expert``."""
