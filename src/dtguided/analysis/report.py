@@ -449,11 +449,13 @@ def _cost_section(cell_table: pd.DataFrame) -> Section:
     rows = [_cost_row(r) for r in sorted(cell_table.itertuples(), key=_cost_order)]
     total = cell_table["wall_seconds"].sum()
     text = (
-        f"Total wall time of the stored cells: {total:.0f} s. A job trains all variants of a "
-        "problem for one method in one program; its wall time (compile and pretraining "
-        "included) is shared among its cells in proportion to their env steps. Time per step "
-        "is the paper's definition: a cell's wall time divided by one run's env steps (all "
-        "seeds run in parallel)."
+        f"Worker time of the stored cells: {total:.0f} s (summed over workers: the grid's wall "
+        "time is shorter where workers ran in parallel). A job trains the variants of a problem "
+        "that share an env for one method in one program, in chunks of at most 50 seeds; each "
+        "chunk's time (compile and pretraining included) is shared among its cells in "
+        "proportion to their env steps, and a cell's is the sum over its chunks. Time per step "
+        "is the paper's definition: a cell's time divided by one run's env steps (the seeds of "
+        "a chunk run in parallel)."
     )
     return Section("Cost", [text], [Table(COST_HEADER, rows)])
 
