@@ -43,6 +43,8 @@ VARIANTS = {
     "current": {"update_guidance": "current", "distillation": 0.0},
     "consistent": {"update_guidance": "consistent", "distillation": 0.0},
     "stored+distillation": {"update_guidance": "stored", "distillation": 1.0},
+    "stored+distillation-0.3": {"update_guidance": "stored", "distillation": 0.3},
+    "stored+distillation-3": {"update_guidance": "stored", "distillation": 3.0},
 }
 
 
@@ -246,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--problem", default="cartpole")
     parser.add_argument("--variant", type=int, default=None, help="the problem's variant")
     parser.add_argument("--preset", default="paper")
-    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--variants", default="ppo,stored,current,consistent,stored+distillation")
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument(
         "--episodes", type=int, help="(default 300; with --grid-variant the grid's 500)"
