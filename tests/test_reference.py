@@ -3,11 +3,10 @@
 ``tests/data/reference-grid*.csv`` hold the episode records of a small grid (every method,
 cart pole and mazes 3 and 5, 3 seeds x 30 episodes) under each preset, as the code before the
 problem and method seams produced them (commit bf0825b, 'Reference fixture before the seams
-refactor'). Any change that moves a number of the paper's methods fails here. Two changes are
+refactor'). Any change that moves a number of the paper's methods fails here. One change is
 deliberate (the withdrawal study, ``docs/method.md``): under ``original-code`` DT-guided PPO now
-recomputes the prior term at update time as the authors' code did (``update_guidance="current"``),
-and under ``paper`` it adds the distillation term (``distillation=1``). Their reference rows are
-compared with the configuration the old code had (``stored``, no distillation).
+recomputes the prior term at update time as the authors' code did (``update_guidance="current"``);
+its reference rows are compared with the configuration the old code had (``stored``).
 """
 
 from __future__ import annotations
@@ -61,10 +60,7 @@ def _assert_same(ours: pd.DataFrame, reference: pd.DataFrame) -> None:
 
 
 #: What DT-guided PPO's configuration was before the withdrawal study, per preset.
-BEFORE_THE_WITHDRAWAL_STUDY = {
-    "paper": {"distillation": 0.0},
-    "original-code": {"update_guidance": "stored"},
-}
+BEFORE_THE_WITHDRAWAL_STUDY = {"paper": {}, "original-code": {"update_guidance": "stored"}}
 
 
 @pytest.mark.slow
@@ -74,6 +70,10 @@ def test_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch, preset):
     reference = _reference(preset)
     ours = _grid(tmp_path, preset)
     assert len(ours) == 15 * 3 * 30
+    changed = BEFORE_THE_WITHDRAWAL_STUDY[preset]
+    if not changed:
+        _assert_same(ours, reference)
+        return
     unchanged = ours["method"] != "dt-ppo"
     _assert_same(
         ours[unchanged].reset_index(drop=True),
@@ -83,9 +83,7 @@ def test_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch, preset):
     assert not ours.loc[~unchanged, "return"].equals(guided["return"])  # the deliberate change
     for name, variants in PROBLEMS.items():
         problem = get_problem(name)
-        method = replace(
-            configure("dt-ppo", problem, preset), **BEFORE_THE_WITHDRAWAL_STUDY[preset]
-        )
+        method = replace(configure("dt-ppo", problem, preset), **changed)
         env = problem.env(PROBLEMS["maze"] if name == "maze" else variants)
         result = train(problem.runs(method, (0, 1, 2), 30, variants, env))
         rows = guided[guided["problem"] == name]

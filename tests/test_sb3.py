@@ -15,7 +15,7 @@ from stable_baselines3.common.monitor import Monitor
 import dtguided  # noqa: F401 (registers the ids)
 from dtguided.algos import train
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.guidance import Prior, constant, linear, per_call
+from dtguided.guidance import constant, linear, per_call
 from dtguided.integrations.sb3 import DTGuidedPPO, EpisodeReturns, batched
 from dtguided.problems import cartpole_utility, maze_utility
 
@@ -143,20 +143,6 @@ def test_learning_writes_nothing_in_the_system_temporary_folder():
     DTGuidedPPO("MlpPolicy", _cartpole(), utility=batched(cartpole_utility), n_steps=64).learn(64)
     assert set(system.glob("SB3-*")) == before
     assert Path(os.environ["SB3_LOGDIR"]).is_relative_to(Path(tempfile.gettempdir()))
-
-
-def test_a_guide_saved_before_distillation_loads_without_it():
-    import cloudpickle  # what SB3's save uses
-
-    from dtguided.integrations.sb3 import Guide
-
-    guide = Guide(batched(cartpole_utility), Prior(), linear(100))
-    state = guide.__getstate__()
-    del state["distillation"]
-    old = Guide.__new__(Guide)
-    old.__setstate__(state)
-    assert old.distillation == 0.0
-    assert cloudpickle.loads(cloudpickle.dumps(guide)).distillation == 1.0
 
 
 def test_utility_of_the_wrong_shape_is_named():

@@ -189,8 +189,8 @@ def _add_guidance_options(train) -> None:
         "--distillation",
         type=_nonnegative_float,
         metavar="C",
-        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (preset: 1; "
-        "original-code: 0; docs/method.md)",
+        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (default 0; "
+        "removes cart pole's withdrawal dip, traps small mazes: docs/method.md)",
     )
     train.add_argument(
         "--dt-action",

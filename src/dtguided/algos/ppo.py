@@ -119,7 +119,9 @@ class Batch(NamedTuple):
 def distillation_loss(params: Params, batch: Batch) -> jax.Array:
     """``KL(pi_fused || pi_net)`` on the minibatch, the fused policy held fixed: pulls the
     network's own logits toward the guided policy, so that it has absorbed the prior's
-    behaviour when the guidance weight reaches 0 (the term vanishes with w)."""
+    behaviour when the guidance weight reaches 0 (the term vanishes with w). The target is
+    rebuilt from the current network at every step, so while w > 0 the pull never settles: it
+    sharpens the network toward the prior's argmax (``docs/method.md``)."""
     net = actor_logits(params, batch.obs)
     target = jax.nn.log_softmax(jax.lax.stop_gradient(fuse(net, batch.guidance)))
     return jnp.mean(jnp.sum(jnp.exp(target) * (target - jax.nn.log_softmax(net)), axis=-1))

@@ -8,7 +8,7 @@ own PPO with two pieces swapped in:
   with the guidance weight of the current environment step.
 - :class:`GuidedRolloutBuffer` stores that term with each transition and hands it back with the
   observations at training time, so the PPO ratio measures only the network's change.
-- ``distillation=c`` (default 1, as the JAX engine's paper preset) adds ``c * KL(pi_fused ||
+- ``distillation=c`` (default 0, as the JAX engine's presets) adds ``c * KL(pi_fused ||
   pi_net)`` to SB3's loss, the fused policy held fixed (``docs/method.md``).
 
 The utility is a NumPy or JAX function of a batch of observations ``[B, obs_dim] ->
@@ -81,7 +81,7 @@ class Guide:
     prior: Prior
     schedule: GuidanceSchedule
     update_guidance: str = "stored"
-    distillation: float = 1.0
+    distillation: float = 0.0
 
     def __post_init__(self) -> None:
         if self.update_guidance not in ("stored", "current"):
@@ -95,10 +95,6 @@ class Guide:
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_log_prob": None}  # a jitted function does not pickle
-
-    def __setstate__(self, state: dict) -> None:
-        # A model saved before distillation existed trained without it: keep it so.
-        self.__dict__.update({"distillation": 0.0, **state})
 
     def weight(self, env_steps: int, minibatches: int) -> float:
         return float(self.schedule.weight(env_steps, minibatches))
@@ -291,7 +287,7 @@ class DTGuidedPPO(PPO):
         guidance: GuidanceSchedule | None = None,
         prior: str = "softmax",
         update_guidance: str = "stored",
-        distillation: float = 1.0,
+        distillation: float = 0.0,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):

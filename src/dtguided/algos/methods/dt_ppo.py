@@ -10,9 +10,9 @@ How the guidance term enters PPO's update (``update_guidance``, ``docs/method.md
 - ``consistent``: the current w as in ``current``, with the old log-probs recomputed at that w
   (the ratio is 1 again): it separates the lower w in the gradient from the ratio's offset.
 
-``distillation`` adds that coefficient times ``KL(pi_fused || pi_net)`` to the loss. The default
-(``stored`` with distillation 1) is the one without a withdrawal dip; the ``original-code``
-preset uses ``current`` without distillation, as the authors' code did.
+``distillation`` adds that coefficient times ``KL(pi_fused || pi_net)`` to the loss (0 in both
+presets: it removes cart pole's dip but sharpens the network toward the prior's argmax without
+bound while w > 0, which traps small mazes; ``docs/method.md``).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class DTGuidedPPO(Method):
     schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     update_guidance: Literal["stored", "current", "consistent"] = "stored"
-    distillation: float = 1.0
+    distillation: float = 0.0
 
     def __post_init__(self) -> None:
         if self.utility is None:
@@ -90,5 +90,4 @@ class DTGuidedPPO(Method):
             schedule,
             learner_ppo(preset),
             "current" if original else "stored",
-            0.0 if original else 1.0,
         )
