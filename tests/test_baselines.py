@@ -155,13 +155,13 @@ def _knobs(method) -> dict:
     ("problem", "method", "expected"),
     [
         ("cartpole", "ppo", {"ppo.bootstrap_truncation"}),
-        ("cartpole", "dt-ppo", {"ppo.bootstrap_truncation", "schedule", "update_guidance"}),
+        ("cartpole", "dt-ppo", {"ppo.bootstrap_truncation", "schedule"}),
         ("cartpole", "dt", {"dt_action"}),
         ("cartpole", "il-ppo", {"ppo.bootstrap_truncation", "imitation"}),
         (
             "maze",
             "dt-ppo",
-            {"ppo.bootstrap_truncation", "schedule", "utility", "prior", "update_guidance"},
+            {"ppo.bootstrap_truncation", "schedule", "utility", "prior"},
         ),
         ("maze", "dt", {"utility"}),
         ("maze", "tl-ppo", {"ppo.bootstrap_truncation"}),

@@ -73,9 +73,9 @@ def test_initial_policy_is_nearly_uniform():
     assert float(jnp.max(jnp.abs(logits))) < 0.05  # policy head gain 0.01
 
 
-def _collect(kind: str, steps: int = 64):
+def _collect(kind: str, steps: int = 64, **changes):
     """``steps`` transitions of seed 0's run of ``kind`` on cart pole, from its fresh state."""
-    runs = paper_runs("cartpole", kind, [0], 10)
+    runs = paper_runs("cartpole", kind, [0], 10, **changes)
     (params,) = runs.env_params
     state = jax.tree.map(lambda x: x[0], init_runs(runs, stack_runs(runs.env_params)))
     step = jax.jit(lambda s: env_step(s, runs.env, params, runs.method))
@@ -87,7 +87,7 @@ def _collect(kind: str, steps: int = 64):
 
 
 def test_stored_guidance_makes_the_first_ratio_one():
-    state, rollout = _collect("dt-ppo")
+    state, rollout = _collect("dt-ppo", update_guidance="stored")
     assert float(jnp.abs(rollout.guidance).max()) > 0.1  # the guidance was really on
     logits = policy_logits(state.learner.params, rollout.obs, rollout.guidance)
     recomputed = jnp.take_along_axis(jax.nn.log_softmax(logits), rollout.action[:, None], 1)[:, 0]

@@ -103,11 +103,13 @@ def _network_with_logits(logits: np.ndarray):
 def _fused(logits, u, w, temperature) -> np.ndarray:
     """The distribution the engine's DT-guided PPO acts from at guidance weight ``w``."""
     # The utility's values are handed to decide(); the utility itself is not called.
-    method = DTGuidedPPO(cartpole_utility, Prior("softmax", temperature), constant(w))
+    method = DTGuidedPPO(
+        cartpole_utility, Prior("softmax", temperature), constant(w), update_guidance="stored"
+    )
     params, obs = _network_with_logits(logits), jnp.zeros(2)
     decision = method.decide(params, obs, jnp.asarray(u, jnp.float32), 0, 0)
     assert float(decision.weight) == np.float32(w)
-    # The update recomputes the same logits from the stored guidance term.
+    # With the term stored as acted with, the update recomputes the same logits from it.
     np.testing.assert_array_equal(policy_logits(params, obs, decision.guidance), decision.logits)
     return np.exp(np.asarray(jax.nn.log_softmax(decision.logits), dtype=np.float64))
 

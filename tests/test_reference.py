@@ -4,9 +4,9 @@
 cart pole and mazes 3 and 5, 3 seeds x 30 episodes) under each preset, as the code before the
 problem and method seams produced them (commit bf0825b, 'Reference fixture before the seams
 refactor'). Any change that moves a number of the paper's methods fails here. One change is
-deliberate (the withdrawal study, ``docs/method.md``): under ``original-code`` DT-guided PPO now
-recomputes the prior term at update time as the authors' code did (``update_guidance="current"``);
-its reference rows are compared with the configuration the old code had (``stored``).
+deliberate (the withdrawal study, ``docs/method.md``): DT-guided PPO now recomputes the prior
+term at update time as the authors' code did (``update_guidance="current"``), under both
+presets; its reference rows are compared with the configuration the old code had (``stored``).
 """
 
 from __future__ import annotations
@@ -60,7 +60,10 @@ def _assert_same(ours: pd.DataFrame, reference: pd.DataFrame) -> None:
 
 
 #: What DT-guided PPO's configuration was before the withdrawal study, per preset.
-BEFORE_THE_WITHDRAWAL_STUDY = {"paper": {}, "original-code": {"update_guidance": "stored"}}
+BEFORE_THE_WITHDRAWAL_STUDY = {
+    "paper": {"update_guidance": "stored"},
+    "original-code": {"update_guidance": "stored"},
+}
 
 
 @pytest.mark.slow
@@ -71,9 +74,6 @@ def test_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch, preset):
     ours = _grid(tmp_path, preset)
     assert len(ours) == 15 * 3 * 30
     changed = BEFORE_THE_WITHDRAWAL_STUDY[preset]
-    if not changed:
-        _assert_same(ours, reference)
-        return
     unchanged = ours["method"] != "dt-ppo"
     _assert_same(
         ours[unchanged].reset_index(drop=True),

@@ -182,8 +182,8 @@ def _add_guidance_options(train) -> None:
     train.add_argument(
         "--update-guidance",
         choices=("stored", "current", "consistent"),
-        help="how DT-guided PPO's update uses the guidance term (preset: stored; original-code: "
-        "current; docs/method.md)",
+        help="how DT-guided PPO's update uses the guidance term (default current, as the "
+        "authors' code; docs/method.md)",
     )
     train.add_argument(
         "--distillation",

@@ -6,8 +6,10 @@ own PPO with two pieces swapped in:
 - :class:`DTGuidedPolicy` adds ``w * log p_DT(s)`` to the actor's logits. When it acts (rollout
   collection, ``predict``) it evaluates the utility on the whole batch of observations at once,
   with the guidance weight of the current environment step.
-- :class:`GuidedRolloutBuffer` stores that term with each transition and hands it back with the
-  observations at training time, so the PPO ratio measures only the network's change.
+- :class:`GuidedRolloutBuffer` stores ``log p_DT`` with each transition and hands it back with
+  the observations at training time, weighed by the w of each minibatch (``current``, the
+  default, as the authors' code and the JAX engine's presets), or stores ``w * log p_DT`` as
+  acted with (``stored``: the PPO ratio then measures only the network's change).
 - ``distillation=c`` (default 0, as the JAX engine's presets) adds ``c * KL(pi_fused ||
   pi_net)`` to SB3's loss, the fused policy held fixed (``docs/method.md``).
 
@@ -80,7 +82,7 @@ class Guide:
     utility: BatchUtility
     prior: Prior
     schedule: GuidanceSchedule
-    update_guidance: str = "stored"
+    update_guidance: str = "current"
     distillation: float = 0.0
 
     def __post_init__(self) -> None:
@@ -286,7 +288,7 @@ class DTGuidedPPO(PPO):
         temperature: float = 0.5,
         guidance: GuidanceSchedule | None = None,
         prior: str = "softmax",
-        update_guidance: str = "stored",
+        update_guidance: str = "current",
         distillation: float = 0.0,
         _init_setup_model: bool = True,
         **kwargs: Any,

@@ -10,9 +10,11 @@ How the guidance term enters PPO's update (``update_guidance``, ``docs/method.md
 - ``consistent``: the current w as in ``current``, with the old log-probs recomputed at that w
   (the ratio is 1 again): it separates the lower w in the gradient from the ratio's offset.
 
-``distillation`` adds that coefficient times ``KL(pi_fused || pi_net)`` to the loss (0 in both
-presets: it removes cart pole's dip but sharpens the network toward the prior's argmax without
-bound while w > 0, which traps small mazes; ``docs/method.md``).
+``distillation`` adds that coefficient times ``KL(pi_fused || pi_net)`` to the loss. Both presets
+use ``current`` without distillation, chosen by the withdrawal study (``docs/method.md``):
+``current`` loses nowhere against ``stored`` and removes most of cart pole's withdrawal dip;
+distillation removes all of it but sharpens the network toward the prior's argmax, which traps
+small mazes.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ class DTGuidedPPO(Method):
     prior: Prior = field(default_factory=Prior)
     schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    update_guidance: Literal["stored", "current", "consistent"] = "stored"
+    update_guidance: Literal["stored", "current", "consistent"] = "current"
     distillation: float = 0.0
 
     def __post_init__(self) -> None:
@@ -84,10 +86,4 @@ class DTGuidedPPO(Method):
         knowledge = problem.knowledge(preset)
         original = check_preset(preset) == "original-code"
         schedule = per_call(1e-4) if original else linear(10_000)
-        return cls(
-            knowledge.utility,
-            knowledge.fusion_prior,
-            schedule,
-            learner_ppo(preset),
-            "current" if original else "stored",
-        )
+        return cls(knowledge.utility, knowledge.fusion_prior, schedule, learner_ppo(preset))
