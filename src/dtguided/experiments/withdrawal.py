@@ -45,6 +45,18 @@ VARIANTS = {
     "stored+distillation": {"update_guidance": "stored", "distillation": 1.0},
     "stored+distillation-0.3": {"update_guidance": "stored", "distillation": 0.3},
     "stored+distillation-3": {"update_guidance": "stored", "distillation": 3.0},
+    "current+continuity": {"update_guidance": "current", "continuity": 1.0},
+    "current+continuity-3": {"update_guidance": "current", "continuity": 3.0},
+    "consistent+continuity": {"update_guidance": "consistent", "continuity": 1.0},
+    "stored+collected-distillation": {
+        "update_guidance": "stored", "distillation": 1.0, "distillation_target": "collected"
+    },
+    "current+collected-distillation": {
+        "update_guidance": "current", "distillation": 1.0, "distillation_target": "collected"
+    },
+    "stored+collected-distillation-3": {
+        "update_guidance": "stored", "distillation": 3.0, "distillation_target": "collected"
+    },
 }
 
 

@@ -15,6 +15,10 @@ use ``current`` without distillation, chosen by the withdrawal study (``docs/met
 ``current`` loses nowhere against ``stored`` and removes most of cart pole's withdrawal dip;
 distillation removes all of it but sharpens the network toward the prior's argmax, which traps
 small mazes.
+
+``continuity`` adds that coefficient times ``KL(pi_collected || pi_fused)``: the guided policy
+held where it was at collection while the update evaluates it with a lower w, so the network
+absorbs exactly the guidance withdrawn (``docs/method.md``).
 """
 
 from __future__ import annotations
@@ -22,11 +26,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+import jax
 import jax.numpy as jnp
 
 from dtguided.algos.method import Decision, Method, Source, register_method
-from dtguided.algos.networks import actor_logits
-from dtguided.algos.ppo import PPOConfig, update
+from dtguided.algos.networks import actor_logits, over_sequence
+from dtguided.algos.ppo import Batch, PPOConfig, update
 from dtguided.algos.presets import check_preset, learner_ppo
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
@@ -52,6 +57,8 @@ class DTGuidedPPO(Method):
     ppo: PPOConfig = field(default_factory=PPOConfig)
     update_guidance: Literal["stored", "current", "consistent"] = "current"
     distillation: float = 0.0
+    continuity: float = 0.0
+    distillation_target: Literal["fused", "collected"] = "fused"
 
     def __post_init__(self) -> None:
         if self.utility is None:
@@ -63,6 +70,8 @@ class DTGuidedPPO(Method):
             )
         if self.distillation < 0:
             raise ValueError(f"distillation must be >= 0, got {self.distillation}")
+        if self.continuity < 0:
+            raise ValueError(f"continuity must be >= 0, got {self.continuity}")
 
     def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
         weight = self.schedule.weight(env_steps, minibatches)
@@ -71,15 +80,29 @@ class DTGuidedPPO(Method):
         stored = guidance if self.update_guidance == "stored" else log_prior
         return Decision(fuse(actor_logits(params, obs), guidance), stored, weight)
 
+    def collected(self, learner, batch: Batch, env_steps, minibatches) -> jax.Array:
+        """The log-probs of the guided policy that collected the rollout, every action: the
+        update's starting weights with each step's guidance weight at collection."""
+        guidance = batch.guidance
+        if self.update_guidance != "stored":
+            steps = env_steps - self.ppo.n_steps + jnp.arange(self.ppo.n_steps, dtype=jnp.int32)
+            weights = jnp.broadcast_to(self.schedule.weight(steps, minibatches), steps.shape)
+            guidance = guidance_term(weights[:, None], guidance)
+        logits = over_sequence(actor_logits, learner.params, batch.obs)
+        return jax.nn.log_softmax(fuse(logits, guidance))
+
     def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
         batch = self.batch(learner, rollout, last_obs)
+        if self.continuity or self.distillation_target == "collected":
+            batch = batch._replace(collected=self.collected(learner, batch, env_steps, minibatches))
+        regularisers = {"distillation": self.distillation, "continuity": self.continuity}
         if self.update_guidance == "stored":
-            return update(learner, batch, key, self.ppo, distillation=self.distillation)
+            return update(learner, batch, key, self.ppo, **regularisers)
         calls = minibatches + jnp.arange(self.ppo.minibatches_per_update, dtype=jnp.int32)
         weights = jnp.broadcast_to(self.schedule.weight(env_steps, calls), calls.shape)
         weights = weights.reshape(self.ppo.n_epochs, -1)
         consistent = self.update_guidance == "consistent"
-        return update(learner, batch, key, self.ppo, weights, consistent, self.distillation)
+        return update(learner, batch, key, self.ppo, weights, consistent, **regularisers)
 
     @classmethod
     def configure(cls, problem: Source, preset: str) -> DTGuidedPPO:
