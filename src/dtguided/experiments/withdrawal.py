@@ -49,13 +49,19 @@ VARIANTS = {
     "current+continuity-3": {"update_guidance": "current", "continuity": 3.0},
     "consistent+continuity": {"update_guidance": "consistent", "continuity": 1.0},
     "stored+collected-distillation": {
-        "update_guidance": "stored", "distillation": 1.0, "distillation_target": "collected"
+        "update_guidance": "stored",
+        "distillation": 1.0,
+        "distillation_target": "collected",
     },
     "current+collected-distillation": {
-        "update_guidance": "current", "distillation": 1.0, "distillation_target": "collected"
+        "update_guidance": "current",
+        "distillation": 1.0,
+        "distillation_target": "collected",
     },
     "stored+collected-distillation-3": {
-        "update_guidance": "stored", "distillation": 3.0, "distillation_target": "collected"
+        "update_guidance": "stored",
+        "distillation": 3.0,
+        "distillation_target": "collected",
     },
 }
 

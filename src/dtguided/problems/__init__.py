@@ -3,9 +3,10 @@ paper's two, and the Gymnax ones (usable with the extra ``dtguided[gymnax]``). A
 one more module here and one more import below (or a ``register_problem`` call from the user's
 own code)."""
 
-# The paper's problems register first (the legend's order), then the Gymnax ones.
-import dtguided.problems.cartpole
-import dtguided.problems.maze  # noqa: F401
+# The paper's problems register first (the legend's order), then DoorKey, then the Gymnax ones.
+import dtguided.problems.cartpole  # noqa: I001 (the order of registration)
+import dtguided.problems.maze
+import dtguided.problems.doorkey  # noqa: F401
 from dtguided.problems import (  # noqa: F401 (registers them)
     acrobot,
     breakout,
