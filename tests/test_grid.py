@@ -17,7 +17,15 @@ from rliable import library as rly
 from rliable import metrics
 
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.experiments.grid import GridSpec, jobs, plan, run_grid
+from dtguided.experiments.grid import (
+    BEYOND_EPISODES,
+    BEYOND_METHODS,
+    GridSpec,
+    jobs,
+    plan,
+    run_grid,
+    scale_spec,
+)
 from dtguided.experiments.jobs import expected_cost
 from dtguided.experiments.store import Store, StoreError
 
@@ -232,6 +240,26 @@ def test_grid_runs_each_method_where_it_can():
     assert len(cells) == 10
     every = GridSpec(problems={"maze": (3,)}, methods=("il-ppo", "tl-ppo", "dt"))
     assert {job.method for job in jobs(every)} == {"il-ppo", "tl-ppo", "dt"}
+
+
+def test_cells_with_their_own_episodes_run_as_their_own_jobs():
+    spec = GridSpec(problems={"maze": (3, 4, 5)}, methods=("ppo",), cell_episodes={("maze", 4): 7})
+    shapes = sorted((job.pending, job.episodes, job.variants) for job in jobs(spec))
+    assert shapes == [((3, 5), 500, (3, 4, 5)), ((4,), 7, (3, 4, 5))]
+    with pytest.raises(ValueError, match="episodes must be >= 1, got 0"):
+        GridSpec(cell_episodes={("maze", 3): 0})
+
+
+def test_the_beyond_study_gives_each_cell_its_episodes():
+    pytest.importorskip("gymnax")
+    spec = scale_spec("full", study="beyond")
+    assert spec.methods == BEYOND_METHODS and len(spec.seeds) == 100
+    assert spec.problems["doorkey"] == (5, 8, 16) and spec.problems["maze"] == (16, 32)
+    cells = {(job.problem, v): job.episodes for job in jobs(spec) for v in job.pending}
+    assert cells == BEYOND_EPISODES
+    quick = scale_spec("quick", study="beyond")
+    assert quick.cell_episodes == {("doorkey", 5): 40, ("maze", 16): 4, ("catch", None): 1000}
+    assert scale_spec("quick", episodes=3, study="beyond").cell_episodes == {}
 
 
 def test_statistics_match_rliable_on_fixed_data():

@@ -216,6 +216,14 @@ def _add_reproduce(commands) -> None:
         "paper's 100 seeds, 500 episodes, m = 3..8",
     )
     reproduce.add_argument(
+        "--study",
+        choices=("paper", "beyond"),
+        default="paper",
+        help="paper (default): the paper's grid; beyond: DT, PPO and DT-guided PPO on DoorKey, "
+        "16x16 and 32x32 mazes and the Gymnax problems (needs dtguided[gymnax]), each with its "
+        "own episodes (docs/beyond.md)",
+    )
+    reproduce.add_argument(
         "--preset",
         choices=(*PRESETS, "both"),
         default="paper",
@@ -547,10 +555,12 @@ def _grid_spec(args: argparse.Namespace):
     variants = dict(args.variants or [])
     if args.sizes is not None:
         variants["maze"] = args.sizes
-    problems = args.problems or tuple(dict.fromkeys((*PAPER_PROBLEMS, *variants)))
+    problems = args.problems
+    if args.study == "paper" and problems is None:
+        problems = tuple(dict.fromkeys((*PAPER_PROBLEMS, *variants)))
     presets = PRESETS if args.preset == "both" else (args.preset,)
     return scale_spec(
-        args.scale, args.seeds, args.episodes, problems, variants, args.agents, presets
+        args.scale, args.seeds, args.episodes, problems, variants, args.agents, presets, args.study
     )
 
 
@@ -626,8 +636,9 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     shown = ", ".join(
         name if v == (None,) else f"{name} {list(v)}" for name, v in spec.problems.items()
     )
+    episodes = "episodes per cell" if spec.cell_episodes else f"{spec.episodes} episodes"
     print(
-        f"grid: {total} cells, {len(spec.seeds)} seeds x {spec.episodes} episodes, {shown}, "
+        f"grid: {total} cells, {len(spec.seeds)} seeds x {episodes}, {shown}, "
         f"presets {list(spec.presets)} -> {args.out}",
         file=sys.stderr,
     )

@@ -357,21 +357,22 @@ def _estimates(scores, func):
 
 
 def _scores(cells: list[Cell]) -> dict[str, np.ndarray]:
-    """Per method that ran on every task (variant) with the same number of runs, its
-    ``[runs, tasks]`` normalised scores; cells of one problem and preset."""
-    tasks = variants_of(cells)
-    by_key = {(c.method, c.variant): c for c in cells}
+    """Per method that ran on every task (problem variant) with the same number of runs, its
+    ``[runs, tasks]`` normalised scores; cells of one preset."""
+    tasks = list(dict.fromkeys((c.problem, c.variant) for c in cells))
+    by_key = {(c.method, c.problem, c.variant): c for c in cells}
     scores = {}
     for method in _methods(cells):
-        runs = [by_key[method, t].normalised().mean(1) for t in tasks if (method, t) in by_key]
+        runs = [by_key[(method, *t)].normalised().mean(1) for t in tasks if (method, *t) in by_key]
         if len(runs) == len(tasks) and len({r.size for r in runs}) == 1:
             scores[method] = np.stack(runs, 1)
     return scores
 
 
-def _rliable_tables(cells: list[Cell], problem: str) -> list[Table]:
-    """IQM per method, and P(TREATMENT > X) for every other method, on one problem."""
-    scores, label = _scores(cells), problem_label(problem)
+def _rliable_tables(cells: list[Cell], label: str) -> list[Table]:
+    """IQM per method, and P(TREATMENT > X) for every other method, over the tasks of
+    ``cells`` (one problem's, or all problems')."""
+    scores = _scores(cells)
     if not scores:
         return []
     point, interval = _estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]))
@@ -398,11 +399,20 @@ def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
         "without variants is one task). IQM and probability of improvement with 95% "
         f"stratified-bootstrap CIs ({RLIABLE_REPS} resamples)."
     )
+    loaded = []
     for problem in _problems(cells):
         if return_range(problem) is None:
             section.text.append(_not_loaded(problem, "aggregate statistics"))
         else:
-            section.tables += _rliable_tables(select(cells, problem, preset), problem)
+            chosen = select(cells, problem, preset)
+            loaded += chosen
+            section.tables += _rliable_tables(chosen, problem_label(problem))
+    if len({c.problem for c in loaded}) > 1:
+        section.text.append(
+            "All problems: every task of every problem above, for the methods that ran on all "
+            "of them with the same number of runs."
+        )
+        section.tables += _rliable_tables(loaded, "All problems")
     return section
 
 

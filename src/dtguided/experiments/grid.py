@@ -55,12 +55,16 @@ class GridSpec:
     )
     methods: tuple[str, ...] | None = None
     presets: tuple[str, ...] = ("paper",)
+    #: ``{(problem, variant): episodes}`` for the cells that run another number than
+    #: ``episodes`` (a study over problems whose episodes differ in length).
+    cell_episodes: Mapping[tuple[str, int | None], int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.seeds:
             raise ValueError("the grid needs at least one seed")
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        for episodes in (self.episodes, *self.cell_episodes.values()):
+            if episodes < 1:
+                raise ValueError(f"episodes must be >= 1, got {episodes}")
         for preset in self.presets:
             check_preset(preset)
         for method in self.methods or ():
@@ -75,6 +79,9 @@ class GridSpec:
         object.__setattr__(self, "problems", problems)
         for method in self.methods or ():
             _check_runs_somewhere(method, problems)
+
+    def episodes_of(self, problem: str, variant: int | None) -> int:
+        return self.cell_episodes.get((problem, variant), self.episodes)
 
     def methods_on(self, problem: Problem, variant: int | None) -> tuple[str, ...]:
         """The methods of this grid that run on ``problem`` at ``variant``."""
@@ -112,8 +119,8 @@ SCALES = ("quick", "full")
 
 
 def jobs(spec: GridSpec) -> Iterator[Job]:
-    """Per preset, problem and group of variants that share an env, one job per method, with
-    the variants of the group it supports."""
+    """Per preset, problem and group of variants that share an env, one job per method (and
+    number of episodes), with the variants of the group it supports."""
     plugins = loaded_plugins()
     for preset in spec.presets:
         for name, variants in spec.problems.items():
@@ -121,15 +128,18 @@ def jobs(spec: GridSpec) -> Iterator[Job]:
             for group in problem.env_groups(variants):
                 for method in method_names():
                     supported = tuple(v for v in group if method in spec.methods_on(problem, v))
-                    if supported:
+                    by_episodes: dict[int, list] = {}
+                    for variant in supported:
+                        by_episodes.setdefault(spec.episodes_of(name, variant), []).append(variant)
+                    for episodes, pending in by_episodes.items():
                         yield Job(
                             name,
                             method,
                             preset,
                             group,
-                            supported,
+                            tuple(pending),
                             spec.seeds,
-                            spec.episodes,
+                            episodes,
                             plugins,
                         )
 
@@ -235,6 +245,37 @@ def parse_variants(text: str) -> tuple[int, ...]:
     return tuple(int(t) for t in text.split(",") if t)
 
 
+STUDIES = ("paper", "beyond")
+#: The ``beyond`` study's cells and their episodes per run: about 100,000 environment steps for
+#: a run whose episodes all hit the step cap (catch's episodes last 9 steps, whatever the
+#: policy), so that PPO gets the same order of experience on every problem
+#: (``docs/beyond.md``).
+BEYOND_EPISODES: dict[tuple[str, int | None], int] = {
+    ("doorkey", 5): 400,
+    ("doorkey", 8): 150,
+    ("doorkey", 16): 40,
+    ("maze", 16): 40,
+    ("maze", 32): 10,
+    ("acrobot", None): 200,
+    ("mountaincar", None): 500,
+    ("catch", None): 10_000,
+    ("fourrooms", None): 200,
+    ("breakout", None): 100,
+}
+BEYOND_METHODS = ("dt", "ppo", "dt-ppo")
+#: The quick ``beyond`` study: these cells, a tenth of the episodes.
+BEYOND_QUICK = (("doorkey", 5), ("maze", 16), ("catch", None))
+
+
+def _beyond(quick: bool) -> tuple[dict[str, tuple], dict[tuple[str, int | None], int]]:
+    cells = {c: e for c, e in BEYOND_EPISODES.items() if not quick or c in BEYOND_QUICK}
+    problems: dict[str, tuple] = {}
+    for name, variant in cells:
+        problems[name] = (*problems.get(name, ()), variant)
+    episodes = {cell: max(1, e // 10) if quick else e for cell, e in cells.items()}
+    return problems, episodes
+
+
 def scale_spec(
     scale: str,
     seeds: int | None = None,
@@ -243,13 +284,29 @@ def scale_spec(
     variants: Mapping[str, tuple[int, ...]] | None = None,
     methods: Sequence[str] | None = None,
     presets: Sequence[str] = ("paper",),
+    study: str = "paper",
 ) -> GridSpec:
     """A grid at ``quick`` (4 seeds x 100 episodes, the problems' quick variants) or ``full``
-    scale (100 x 500, the problems' full variants), with any of its parts overridden."""
+    scale (100 x 500, the problems' full variants), with any of its parts overridden.
+
+    ``study="beyond"``: DT, PPO and DT-guided PPO on the problems beyond the paper's, each
+    cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
+    if study not in STUDIES:
+        raise ValueError(f"unknown study {study!r}; expected one of {', '.join(STUDIES)}")
     quick = scale == "quick"
-    chosen = default_problems(problems or PAPER_PROBLEMS, scale)
+    cell_episodes: dict[tuple[str, int | None], int] = {}
+    if study == "beyond":
+        chosen, cell_episodes = _beyond(quick)
+        if problems:
+            chosen = {
+                name: chosen.get(name) or _variants_of(get_problem(name), scale)
+                for name in problems
+            }
+        methods = methods or BEYOND_METHODS
+    else:
+        chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     for name, given in (variants or {}).items():
         if name not in chosen:
             raise ValueError(f"variants given for {name!r}, which is not among the problems")
@@ -260,4 +317,5 @@ def scale_spec(
         problems=chosen,
         methods=tuple(methods) if methods else None,
         presets=tuple(presets),
+        cell_episodes={} if episodes else cell_episodes,
     )
