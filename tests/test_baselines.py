@@ -155,13 +155,24 @@ def _knobs(method) -> dict:
     ("problem", "method", "expected"),
     [
         ("cartpole", "ppo", {"ppo.bootstrap_truncation"}),
-        ("cartpole", "dt-ppo", {"ppo.bootstrap_truncation", "schedule"}),
+        (
+            "cartpole",
+            "dt-ppo",
+            {"ppo.bootstrap_truncation", "schedule", "update_guidance", "distillation"},
+        ),
         ("cartpole", "dt", {"dt_action"}),
         ("cartpole", "il-ppo", {"ppo.bootstrap_truncation", "imitation"}),
         (
             "maze",
             "dt-ppo",
-            {"ppo.bootstrap_truncation", "schedule", "utility", "prior"},
+            {
+                "ppo.bootstrap_truncation",
+                "schedule",
+                "utility",
+                "prior",
+                "update_guidance",
+                "distillation",
+            },
         ),
         ("maze", "dt", {"utility"}),
         ("maze", "tl-ppo", {"ppo.bootstrap_truncation"}),

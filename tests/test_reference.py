@@ -4,9 +4,10 @@
 cart pole and mazes 3 and 5, 3 seeds x 30 episodes) under each preset, as the code before the
 problem and method seams produced them (commit bf0825b, 'Reference fixture before the seams
 refactor'). Any change that moves a number of the paper's methods fails here. One change is
-deliberate (the withdrawal study, ``docs/method.md``): DT-guided PPO now recomputes the prior
-term at update time as the authors' code did (``update_guidance="current"``), under both
-presets; its reference rows are compared with the configuration the old code had (``stored``).
+deliberate (the withdrawal study, ``docs/method.md``): DT-guided PPO now distils the guided
+policy into the network (``paper``) or recomputes the prior term at update time as the
+authors' code did (``original-code``); its reference rows are compared with the configuration
+the old code had (``stored``, no distillation).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def _assert_same(ours: pd.DataFrame, reference: pd.DataFrame) -> None:
 
 #: What DT-guided PPO's configuration was before the withdrawal study, per preset.
 BEFORE_THE_WITHDRAWAL_STUDY = {
-    "paper": {"update_guidance": "stored"},
+    "paper": {"update_guidance": "stored", "distillation": 0.0},
     "original-code": {"update_guidance": "stored"},
 }
 

@@ -182,15 +182,21 @@ def _add_guidance_options(train) -> None:
     train.add_argument(
         "--update-guidance",
         choices=("stored", "current", "consistent"),
-        help="how DT-guided PPO's update uses the guidance term (default current, as the "
-        "authors' code; docs/method.md)",
+        help="how DT-guided PPO's update uses the guidance term (paper preset: stored; "
+        "original-code: current, as the authors' code; docs/method.md)",
     )
     train.add_argument(
         "--distillation",
         type=_nonnegative_float,
         metavar="C",
-        help="DT-guided PPO: add C * KL(fused policy || network) to the loss (default 0; "
-        "removes cart pole's withdrawal dip, traps small mazes: docs/method.md)",
+        help="DT-guided PPO: add C * KL(target || network) to the loss (paper preset: 0.3, "
+        "original-code: 0; docs/method.md)",
+    )
+    train.add_argument(
+        "--distillation-target",
+        choices=("collected", "fused"),
+        help="DT-guided PPO: the guided policy that collected the rollout (default), or the "
+        "fused policy rebuilt at every minibatch (sharpens toward the prior's argmax)",
     )
     train.add_argument(
         "--dt-action",
@@ -388,6 +394,7 @@ _OVERRIDES = {
     "dt_action": "dt_action",
     "update_guidance": "update_guidance",
     "distillation": "distillation",
+    "distillation_target": "distillation_target",
 }
 
 
@@ -422,7 +429,7 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
             value=schedule.value if args.constant_weight is None else args.constant_weight,
             decrement=schedule.decrement,
         )
-    for option in ("dt_action", "update_guidance", "distillation"):
+    for option in ("dt_action", "update_guidance", "distillation", "distillation_target"):
         if getattr(args, option) is not None:
             changes[option] = getattr(args, option)
     schedule = changes.get("schedule", getattr(method, "schedule", None))

@@ -114,16 +114,17 @@ class Batch(NamedTuple):
     returns: jax.Array
     guidance: jax.Array
     importance: jax.Array  # per-sample importance weight (1 for plain PPO)
-    #: [num_actions]: log-probs of the policy that collected the sample (:func:`continuity_loss`)
+    #: [num_actions]: log-probs of the policy that collected the sample (distillation's target)
     collected: jax.Array | None = None
 
 
 def distillation_loss(params: Params, batch: Batch) -> jax.Array:
-    """``KL(pi_fused || pi_net)`` on the minibatch, the fused policy held fixed: pulls the
-    network's own logits toward the guided policy, so that it has absorbed the prior's
-    behaviour when the guidance weight reaches 0 (the term vanishes with w). The target is
-    rebuilt from the current network at every step, so while w > 0 the pull never settles: it
-    sharpens the network toward the prior's argmax (``docs/method.md``)."""
+    """``KL(target || pi_net)`` on the minibatch: pulls the network's own logits toward the
+    guided policy, so that it has absorbed the prior's behaviour when the guidance weight
+    reaches 0 (``docs/method.md``). The target is ``batch.collected`` where the batch has it:
+    the guided policy that collected the rollout, fixed for the update. Without, it is the
+    fused policy rebuilt from the network at every step, which never settles while w > 0 and
+    sharpens the network toward the prior's argmax."""
     net = actor_logits(params, batch.obs)
     if batch.collected is None:
         target = jax.nn.log_softmax(jax.lax.stop_gradient(fuse(net, batch.guidance)))
@@ -132,24 +133,14 @@ def distillation_loss(params: Params, batch: Batch) -> jax.Array:
     return jnp.mean(jnp.sum(jnp.exp(target) * (target - jax.nn.log_softmax(net)), axis=-1))
 
 
-def continuity_loss(log_probs: jax.Array, batch: Batch) -> jax.Array:
-    """``KL(pi_collected || pi_fused)`` on the minibatch: the guided policy kept where it was
-    when the samples were collected. Evaluated with a lower w (``current``, ``consistent``),
-    it asks the network to absorb exactly the guidance withdrawn since; where w stops falling
-    its target is the network's own earlier policy, so it never sharpens toward the prior."""
-    return jnp.mean(jnp.sum(jnp.exp(batch.collected) * (batch.collected - log_probs), axis=-1))
-
-
 def ppo_loss(
     params: Params,
     batch: Batch,
     config: PPOConfig,
     distillation: float = 0.0,
-    continuity: float = 0.0,
 ) -> tuple[jax.Array, dict]:
     """Clipped surrogate + vf_coef * value MSE + ent_coef * (-entropy), as SB3 computes them,
-    plus ``distillation`` times :func:`distillation_loss` and ``continuity`` times
-    :func:`continuity_loss` where they are not 0."""
+    plus ``distillation`` times :func:`distillation_loss` where it is not 0."""
     logits = policy_logits(params, batch.obs, batch.guidance)
     log_probs = jax.nn.log_softmax(logits)
     log_prob = jnp.take_along_axis(log_probs, batch.action[:, None], axis=-1)[:, 0]
@@ -165,8 +156,6 @@ def ppo_loss(
     loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
     if distillation:
         loss = loss + distillation * distillation_loss(params, batch)
-    if continuity:
-        loss = loss + continuity * continuity_loss(log_probs, batch)
     td_error = batch.returns - value
     return loss, {
         "loss": loss,
@@ -219,11 +208,10 @@ def gradient_step(
     batch: Batch,
     config: PPOConfig,
     distillation: float = 0.0,
-    continuity: float = 0.0,
 ) -> tuple[LearnerState, dict]:
     """One optimiser step on one minibatch."""
     (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-        learner.params, batch, config, distillation, continuity
+        learner.params, batch, config, distillation
     )
     updates, opt_state = make_optimizer(config).update(grads, learner.opt_state, learner.params)
     return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
@@ -288,7 +276,6 @@ def update(
     weights: jax.Array | None = None,
     consistent: bool = False,
     distillation: float = 0.0,
-    continuity: float = 0.0,
 ) -> LearnerState:
     """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches.
 
@@ -312,7 +299,7 @@ def update(
             minibatch, weight = inputs if guided else (inputs, None)
             if guided:
                 minibatch = guided_minibatch(minibatch, weight, old_params)
-            learner, _ = gradient_step(learner, minibatch, config, distillation, continuity)
+            learner, _ = gradient_step(learner, minibatch, config, distillation)
             return learner, None
 
         xs = (minibatches, epoch_weights) if guided else minibatches

@@ -42,12 +42,21 @@ VARIANTS = {
     "stored": {"update_guidance": "stored", "distillation": 0.0},
     "current": {"update_guidance": "current", "distillation": 0.0},
     "consistent": {"update_guidance": "consistent", "distillation": 0.0},
-    "stored+distillation": {"update_guidance": "stored", "distillation": 1.0},
-    "stored+distillation-0.3": {"update_guidance": "stored", "distillation": 0.3},
-    "stored+distillation-3": {"update_guidance": "stored", "distillation": 3.0},
-    "current+continuity": {"update_guidance": "current", "continuity": 1.0},
-    "current+continuity-3": {"update_guidance": "current", "continuity": 3.0},
-    "consistent+continuity": {"update_guidance": "consistent", "continuity": 1.0},
+    "stored+distillation": {
+        "update_guidance": "stored",
+        "distillation": 1.0,
+        "distillation_target": "fused",
+    },
+    "stored+distillation-0.3": {
+        "update_guidance": "stored",
+        "distillation": 0.3,
+        "distillation_target": "fused",
+    },
+    "stored+distillation-3": {
+        "update_guidance": "stored",
+        "distillation": 3.0,
+        "distillation_target": "fused",
+    },
     "stored+collected-distillation": {
         "update_guidance": "stored",
         "distillation": 1.0,
@@ -61,6 +70,11 @@ VARIANTS = {
     "stored+collected-distillation-3": {
         "update_guidance": "stored",
         "distillation": 3.0,
+        "distillation_target": "collected",
+    },
+    "stored+collected-distillation-0.3": {
+        "update_guidance": "stored",
+        "distillation": 0.3,
         "distillation_target": "collected",
     },
 }

@@ -161,6 +161,7 @@ RESERVED_FLAGS = frozenset(
         "--dt-action",
         "--update-guidance",
         "--distillation",
+        "--distillation-target",
         "--utility",
         "--out",
         "--help",

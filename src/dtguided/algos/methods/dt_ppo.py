@@ -10,15 +10,13 @@ How the guidance term enters PPO's update (``update_guidance``, ``docs/method.md
 - ``consistent``: the current w as in ``current``, with the old log-probs recomputed at that w
   (the ratio is 1 again): it separates the lower w in the gradient from the ratio's offset.
 
-``distillation`` adds that coefficient times ``KL(pi_fused || pi_net)`` to the loss. Both presets
-use ``current`` without distillation, chosen by the withdrawal study (``docs/method.md``):
-``current`` loses nowhere against ``stored`` and removes most of cart pole's withdrawal dip;
-distillation removes all of it but sharpens the network toward the prior's argmax, which traps
-small mazes.
-
-``continuity`` adds that coefficient times ``KL(pi_collected || pi_fused)``: the guided policy
-held where it was at collection while the update evaluates it with a lower w, so the network
-absorbs exactly the guidance withdrawn (``docs/method.md``).
+``distillation`` adds that coefficient times ``KL(target || pi_net)`` to the loss, the target
+being the guided policy that collected the rollout (``distillation_target="collected"``, fixed
+for the update) or the fused policy rebuilt from the network at every minibatch (``"fused"``).
+The ``paper`` preset uses ``stored`` with collected-target distillation 0.3, chosen by the
+withdrawal study (``docs/method.md``): the network absorbs the prior before w reaches 0, so
+cart pole's curve has no withdrawal dip, and no maze loses against the paper's update.
+``original-code`` uses the authors' ``current`` without distillation.
 """
 
 from __future__ import annotations
@@ -55,10 +53,9 @@ class DTGuidedPPO(Method):
     prior: Prior = field(default_factory=Prior)
     schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    update_guidance: Literal["stored", "current", "consistent"] = "current"
-    distillation: float = 0.0
-    continuity: float = 0.0
-    distillation_target: Literal["fused", "collected"] = "fused"
+    update_guidance: Literal["stored", "current", "consistent"] = "stored"
+    distillation: float = 0.3
+    distillation_target: Literal["collected", "fused"] = "collected"
 
     def __post_init__(self) -> None:
         if self.utility is None:
@@ -70,8 +67,11 @@ class DTGuidedPPO(Method):
             )
         if self.distillation < 0:
             raise ValueError(f"distillation must be >= 0, got {self.distillation}")
-        if self.continuity < 0:
-            raise ValueError(f"continuity must be >= 0, got {self.continuity}")
+        if self.distillation_target not in ("collected", "fused"):
+            raise ValueError(
+                f"unknown distillation_target {self.distillation_target!r}; "
+                "expected collected or fused"
+            )
 
     def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
         weight = self.schedule.weight(env_steps, minibatches)
@@ -93,20 +93,27 @@ class DTGuidedPPO(Method):
 
     def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
         batch = self.batch(learner, rollout, last_obs)
-        if self.continuity or self.distillation_target == "collected":
+        if self.distillation and self.distillation_target == "collected":
             batch = batch._replace(collected=self.collected(learner, batch, env_steps, minibatches))
-        regularisers = {"distillation": self.distillation, "continuity": self.continuity}
         if self.update_guidance == "stored":
-            return update(learner, batch, key, self.ppo, **regularisers)
+            return update(learner, batch, key, self.ppo, distillation=self.distillation)
         calls = minibatches + jnp.arange(self.ppo.minibatches_per_update, dtype=jnp.int32)
         weights = jnp.broadcast_to(self.schedule.weight(env_steps, calls), calls.shape)
         weights = weights.reshape(self.ppo.n_epochs, -1)
         consistent = self.update_guidance == "consistent"
-        return update(learner, batch, key, self.ppo, weights, consistent, **regularisers)
+        return update(learner, batch, key, self.ppo, weights, consistent, self.distillation)
 
     @classmethod
     def configure(cls, problem: Source, preset: str) -> DTGuidedPPO:
         knowledge = problem.knowledge(preset)
         original = check_preset(preset) == "original-code"
-        schedule = per_call(1e-4) if original else linear(10_000)
-        return cls(knowledge.utility, knowledge.fusion_prior, schedule, learner_ppo(preset))
+        if original:
+            return cls(
+                knowledge.utility,
+                knowledge.fusion_prior,
+                per_call(1e-4),
+                learner_ppo(preset),
+                update_guidance="current",
+                distillation=0.0,
+            )
+        return cls(knowledge.utility, knowledge.fusion_prior, linear(10_000), learner_ppo(preset))
