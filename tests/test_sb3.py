@@ -90,7 +90,7 @@ def test_current_guidance_weighs_the_stored_log_prior_at_each_minibatch():
         w = 1 - 1e-4 * (model.num_timesteps + k)
         raw = obs[:, :4]
         latent_pi, _ = policy._latents(raw)
-        logits = policy.action_net(latent_pi) + w * obs[:, 4:]
+        logits = policy.action_net(latent_pi) + w * obs[:, 4:6]
         expected = torch.log_softmax(logits, -1).gather(1, actions[:, None])[:, 0]
         _, log_prob, _ = policy.evaluate_actions(obs, actions)
         torch.testing.assert_close(log_prob, expected)
@@ -105,12 +105,19 @@ def _gradients(model, obs, actions) -> list[torch.Tensor]:
     return [p.grad.clone() for p in model.policy.parameters()]
 
 
-def test_distillation_adds_the_gradient_of_the_kl_to_the_fused_policy():
-    """With distillation c, the loss SB3 back-propagates gains c * KL(fused || network), computed
-    here by hand from the network's logits and the stored term; the forward values are unchanged."""
+@pytest.mark.parametrize("target", ["fused", "collected"])
+def test_distillation_adds_the_gradient_of_the_kl_to_its_target(target):
+    """With distillation c, the loss SB3 back-propagates gains c * KL(target || network),
+    computed here by hand from the network's logits and what the buffer hands back (the stored
+    term; the collected log-probs, which are the guided policy's at collection); the forward
+    values are unchanged."""
     model = _collected("stored", linear(10_000))
+    model.guide.distillation_target = target
     batch = next(model.rollout_buffer.get(64))
     obs, actions = batch.observations, batch.actions.long().flatten()
+    net = model.policy.action_net(model.policy._latents(obs[:, :4])[0])
+    fused = torch.log_softmax(net + obs[:, 4:6], -1).detach()
+    torch.testing.assert_close(obs[:, 6:8], fused)  # no update yet: collected is fused
     model.guide.distillation = 0.0
     plain = _gradients(model, obs, actions)
     _, plain_log_prob, _ = model.policy.evaluate_actions(obs, actions)
@@ -120,8 +127,8 @@ def test_distillation_adds_the_gradient_of_the_kl_to_the_fused_policy():
     torch.testing.assert_close(log_prob, plain_log_prob)
     model.policy.zero_grad()
     net = model.policy.action_net(model.policy._latents(obs[:, :4])[0])
-    fused = torch.softmax((net + obs[:, 4:]).detach(), -1)
-    kl = (fused * (fused.log() - torch.log_softmax(net, -1))).sum(-1).mean()
+    goal = fused if target == "fused" else obs[:, 6:8]
+    kl = (goal.exp() * (goal - torch.log_softmax(net, -1))).sum(-1).mean()
     (0.7 * kl).backward()
     by_hand = [
         p.grad if p.grad is not None else torch.zeros_like(p) for p in model.policy.parameters()

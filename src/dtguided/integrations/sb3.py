@@ -6,12 +6,15 @@ own PPO with two pieces swapped in:
 - :class:`DTGuidedPolicy` adds ``w * log p_DT(s)`` to the actor's logits. When it acts (rollout
   collection, ``predict``) it evaluates the utility on the whole batch of observations at once,
   with the guidance weight of the current environment step.
-- :class:`GuidedRolloutBuffer` stores ``log p_DT`` with each transition and hands it back with
-  the observations at training time, weighed by the w of each minibatch (``current``, the
-  default, as the authors' code and the JAX engine's presets), or stores ``w * log p_DT`` as
-  acted with (``stored``: the PPO ratio then measures only the network's change).
-- ``distillation=c`` (default 0, as the JAX engine's presets) adds ``c * KL(pi_fused ||
-  pi_net)`` to SB3's loss, the fused policy held fixed (``docs/method.md``).
+- :class:`GuidedRolloutBuffer` stores ``w * log p_DT`` as acted with (``stored``, the default,
+  as the JAX engine's ``paper`` preset: the PPO ratio measures only the network's change), or
+  ``log p_DT``, weighed at training time by the w of each minibatch (``current``, the authors'
+  code), and the guided policy's log-probs of every action as collected; it hands them back
+  with the observations at training time.
+- ``distillation=c`` (default 0.3, as the ``paper`` preset) adds ``c * KL(target || pi_net)``
+  to SB3's loss; the target is the guided policy as collected (``distillation_target=
+  "collected"``, the default) or the fused policy rebuilt at each minibatch (``"fused"``)
+  (``docs/method.md``).
 
 The utility is a NumPy or JAX function of a batch of observations ``[B, obs_dim] ->
 [B, num_actions]``; :func:`batched` adapts dtguided's per-observation utilities.
@@ -76,14 +79,15 @@ class Guide:
     ``update_guidance`` as DT-guided PPO's in the JAX engine: ``stored`` keeps ``w * log p_DT``
     as collected; ``current`` (the authors' code) keeps ``log p_DT`` and weighs it at training
     time with the w of that minibatch. (``consistent`` is the JAX engine's only.)
-    ``distillation`` weighs the pull of the network toward the fused policy.
+    ``distillation`` weighs the pull of the network toward ``distillation_target``.
     """
 
     utility: BatchUtility
     prior: Prior
     schedule: GuidanceSchedule
-    update_guidance: str = "current"
-    distillation: float = 0.0
+    update_guidance: str = "stored"
+    distillation: float = 0.3
+    distillation_target: str = "collected"
 
     def __post_init__(self) -> None:
         if self.update_guidance not in ("stored", "current"):
@@ -93,6 +97,11 @@ class Guide:
             )
         if self.distillation < 0:
             raise ValueError(f"distillation must be >= 0, got {self.distillation}")
+        if self.distillation_target not in ("collected", "fused"):
+            raise ValueError(
+                f"unknown distillation_target {self.distillation_target!r}; "
+                "expected collected or fused"
+            )
         self._log_prob: Any = None
 
     def __getstate__(self) -> dict:
@@ -131,9 +140,9 @@ class Guide:
         return guidance_term(self.weight(env_steps, minibatches), stored)
 
 
-def distillation_loss(net_logits: th.Tensor, guidance: th.Tensor) -> th.Tensor:
-    """``KL(pi_fused || pi_net)``, mean over the minibatch, the fused policy held fixed."""
-    target = th.log_softmax(fuse(net_logits, guidance).detach(), dim=-1)
+def distillation_loss(net_logits: th.Tensor, target: th.Tensor) -> th.Tensor:
+    """``KL(target || pi_net)``, mean over the minibatch, ``target`` (log-probs) held fixed."""
+    target = target.detach()
     own = th.log_softmax(net_logits, dim=-1)
     return (target.exp() * (target - own)).sum(-1).mean()
 
@@ -156,13 +165,15 @@ class DTGuidedPolicy(ActorCriticPolicy):
     """SB3's actor-critic MLP with logits ``actor(s) + w * log p_DT(s)``.
 
     It accepts raw observations (then computes the guidance term itself, with the weight of the
-    current step) or observations with the stored term appended (from the rollout buffer).
+    current step) or observations with the stored term and the collected log-probs appended
+    (from the rollout buffer).
     """
 
     guide: Guide | None = None
     env_steps: int = 0
     minibatches: int = 0
     last_guidance: np.ndarray | None = None
+    last_log_probs: np.ndarray | None = None
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, *args, **kw):
         if not isinstance(action_space, spaces.Discrete):
@@ -171,14 +182,16 @@ class DTGuidedPolicy(ActorCriticPolicy):
             raise ValueError("DT guidance needs a flat Box observation space")
         super().__init__(observation_space, action_space, *args, **kw)
 
-    def _split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def _split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """(observations, the guidance term, the collected log-probs where the buffer gave
+        them)."""
         raw = self.observation_space.shape[0]
         actions = int(self.action_space.n)
-        if obs.shape[-1] == raw + actions:
-            stored = obs[..., raw:].float()
+        if obs.shape[-1] == raw + 2 * actions:
+            stored = obs[..., raw : raw + actions].float()
             if self.guide is not None:
                 stored = self.guide.at_update(stored, self.env_steps, self.minibatches)
-            return obs[..., :raw], stored
+            return obs[..., :raw], stored, obs[..., raw + actions :].float()
         if self.guide is None:
             acting = stored = np.zeros((obs.shape[0], actions), dtype=np.float32)
         else:
@@ -186,7 +199,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
                 obs.detach().cpu().numpy(), actions, self.env_steps, self.minibatches
             )
         self.last_guidance = stored
-        return obs, th.as_tensor(acting, device=obs.device)
+        return obs, th.as_tensor(acting, device=obs.device), None
 
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
@@ -202,59 +215,70 @@ class DTGuidedPolicy(ActorCriticPolicy):
         logits = fuse(self.action_net(latent_pi), guidance)
         return self.action_dist.proba_distribution(action_logits=logits)
 
-    def _distilled(self, log_prob: th.Tensor, latent_pi: th.Tensor, guidance: th.Tensor):
+    def _distilled(self, log_prob, latent_pi, guidance, collected):
         """``log_prob`` carrying the distillation loss into SB3's backward pass."""
         if self.guide is None or not self.guide.distillation:
             return log_prob
-        kl = distillation_loss(self.action_net(latent_pi), guidance)
+        net = self.action_net(latent_pi)
+        if self.guide.distillation_target == "collected" and collected is not None:
+            target = collected
+        else:  # rebuilt (raw observations have no collected policy but the one acting now)
+            target = th.log_softmax(fuse(net, guidance), dim=-1)
+        kl = distillation_loss(net, target)
         return _WithLoss.apply(log_prob, self.guide.distillation * kl)
 
     def forward(self, obs: th.Tensor, deterministic: bool = False):
-        obs, guidance = self._split(obs)
+        obs, guidance, _ = self._split(obs)
         latent_pi, latent_vf = self._latents(obs)
         distribution = self._distribution(latent_pi, guidance)
+        self.last_log_probs = distribution.distribution.logits.detach().cpu().numpy()
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
         return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob
 
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor):
         """One training minibatch (SB3's PPO calls this once per minibatch: counted here)."""
-        obs, guidance = self._split(obs)
+        obs, guidance, collected = self._split(obs)
         self.minibatches += 1
         latent_pi, latent_vf = self._latents(obs)
         distribution = self._distribution(latent_pi, guidance)
-        log_prob = self._distilled(distribution.log_prob(actions), latent_pi, guidance)
+        log_prob = self._distilled(distribution.log_prob(actions), latent_pi, guidance, collected)
         return self.value_net(latent_vf), log_prob, distribution.entropy()
 
     def get_distribution(self, obs: th.Tensor):
-        obs, guidance = self._split(obs)
+        obs, guidance, _ = self._split(obs)
         features = super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor)
         return self._distribution(self.mlp_extractor.forward_actor(features), guidance)
 
 
 class GuidedRolloutBuffer(RolloutBuffer):
-    """A rollout buffer that also keeps each step's guidance term ``[n_envs, num_actions]``."""
+    """A rollout buffer that also keeps each step's guidance term and the guided policy's
+    log-probs as collected (each ``[n_envs, num_actions]``)."""
 
     policy: DTGuidedPolicy | None = None
 
     def reset(self) -> None:
         super().reset()
-        self.guidance = np.zeros((self.buffer_size, self.n_envs, self.action_space.n), np.float32)
+        shape = (self.buffer_size, self.n_envs, self.action_space.n)
+        self.guidance = np.zeros(shape, np.float32)
+        self.collected = np.zeros(shape, np.float32)
 
     def add(self, obs, action, reward, episode_start, value, log_prob) -> None:
         if self.policy is not None and self.policy.last_guidance is not None:
             self.guidance[self.pos] = self.policy.last_guidance
+            self.collected[self.pos] = self.policy.last_log_probs
         super().add(obs, action, reward, episode_start, value, log_prob)
 
     def get(self, batch_size: int | None = None) -> Generator[RolloutBufferSamples, None, None]:
         if not self.generator_ready:
             self.guidance = self.swap_and_flatten(self.guidance)
+            self.collected = self.swap_and_flatten(self.collected)
         yield from super().get(batch_size)
 
     def _get_samples(self, batch_inds: np.ndarray, env=None) -> RolloutBufferSamples:
         samples = super()._get_samples(batch_inds, env)
-        guidance = self.to_torch(self.guidance[batch_inds])
-        observations = th.cat([samples.observations.float(), guidance], dim=-1)
+        extra = (self.guidance[batch_inds], self.collected[batch_inds])
+        observations = th.cat([samples.observations.float(), *map(self.to_torch, extra)], dim=-1)
         return samples._replace(observations=observations)
 
 
@@ -288,8 +312,9 @@ class DTGuidedPPO(PPO):
         temperature: float = 0.5,
         guidance: GuidanceSchedule | None = None,
         prior: str = "softmax",
-        update_guidance: str = "current",
-        distillation: float = 0.0,
+        update_guidance: str = "stored",
+        distillation: float = 0.3,
+        distillation_target: str = "collected",
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
@@ -302,6 +327,7 @@ class DTGuidedPPO(PPO):
                 guidance or linear(10_000),
                 update_guidance,
                 distillation,
+                distillation_target,
             )
         )
         self.guide_minibatches = 0
