@@ -71,6 +71,44 @@ def test_distillation_is_the_kl_from_the_fused_to_the_network_policy():
     assert float(distillation_loss(params, no_guidance)) == pytest.approx(0.0, abs=1e-7)
 
 
+@pytest.mark.parametrize("update_guidance", ["stored", "current"])
+def test_the_collected_target_is_the_guided_policy_that_acted(update_guidance):
+    """``collected``: softmax(actor(update's starting weights) + w_collect * log p_DT) per step,
+    w_collect the schedule's weight at that step (current stores log p_DT alone); distillation
+    toward it is KL(collected || network) by hand."""
+    from dataclasses import replace
+
+    from dtguided.algos import configure
+    from dtguided.algos.ppo import LearnerState, PPOConfig
+    from dtguided.guidance.schedules import linear
+    from dtguided.problems import get_problem
+
+    method = replace(
+        configure("dt-ppo", get_problem("cartpole"), "paper"),
+        ppo=PPOConfig(n_steps=5, batch_size=5),
+        schedule=linear(10),
+        update_guidance=update_guidance,
+    )
+    params, batch = _minibatch(2)
+    env_steps = 8  # the rollout's steps were taken at env steps 3..7: w = 0.7 .. 0.3
+    w = 1 - np.arange(3, 8)[:, None] / 10
+    if update_guidance == "stored":
+        batch = batch._replace(guidance=jnp.asarray(w, jnp.float32) * batch.guidance)
+        term = np.asarray(batch.guidance, np.float64)
+    else:
+        term = w * np.asarray(batch.guidance, np.float64)
+    collected = method.collected(LearnerState(params, None), batch, jnp.int32(env_steps), 0)
+    acted = np.asarray(actor_logits(params, batch.obs), np.float64) + term
+    acted = acted - np.log(np.exp(acted).sum(axis=1, keepdims=True))
+    np.testing.assert_allclose(collected, acted, atol=1e-5)
+    later = jax.tree.map(lambda x: 1.1 * x, params)  # the network after some steps
+    net = np.asarray(actor_logits(later, batch.obs), np.float64)
+    net = net - np.log(np.exp(net).sum(axis=1, keepdims=True))
+    expected = np.mean(np.sum(np.exp(acted) * (acted - net), axis=1))
+    loss = distillation_loss(later, batch._replace(collected=collected))
+    assert float(loss) == pytest.approx(expected, rel=1e-4)
+
+
 @pytest.mark.slow
 def test_with_a_constant_weight_the_three_updates_agree():
     """w never changes: the term recomputed at update time is the one stored, and the old
