@@ -168,7 +168,7 @@ def test_a_named_utility_replaces_the_presets(capsys):
 
 
 @pytest.mark.slow
-def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatch):
+def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatch, capsys):
     """``train`` splits its seeds into fixed chunks (2 here, 50 by default) and runs them on
     worker processes; the grid, in this process, chunks its cells by the same rule: the same
     seeds give the same episodes, whatever the number of workers. A chunk is its own batch:
@@ -184,12 +184,15 @@ def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatc
     monkeypatch.setattr(jobs, "CHUNK_SEEDS", 2)
     args = ["train", "--env", "cartpole", "--agent", "dt-ppo", "--seeds", "5"]
     assert main([*args, "--episodes", "120", "--workers", "2", "--out", str(tmp_path / "t")]) == 0
+    assert "3 chunk(s)" in capsys.readouterr().err
     trained = pd.read_csv(tmp_path / "t" / "episodes.csv")
     spec = GridSpec(
         seeds=tuple(range(5)), episodes=120, problems={"cartpole": (None,)}, methods=("dt-ppo",)
     )
+    labels = set()
     with Store(tmp_path / "grid") as store:
-        run_grid(spec, store)
+        run_grid(spec, store, progress=lambda label, done, episodes: labels.add(label))
+        assert labels == {f"dt-ppo on cartpole (paper) seeds {s}" for s in ("0-1", "2-3", "4-4")}
         grid = store.episodes().sort_values(["seed", "episode"]).reset_index(drop=True)
     assert trained["return"].tolist() == [float(f"{r:.6g}") for r in grid["return"]]
     assert trained["length"].tolist() == grid["length"].tolist()

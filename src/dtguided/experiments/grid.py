@@ -196,7 +196,12 @@ def run_grid(
     for key in done:
         if on_cell is not None:
             on_cell(key, False)
-    pieces = sorted((c for job in todo for c in chunks(job)), key=expected_cost, reverse=True)
+    pieces = [
+        (expected_cost(job) * len(piece.seeds) / len(job.seeds), piece)
+        for job in todo
+        for piece in chunks(job)
+    ]
+    pieces = [piece for _, piece in sorted(pieces, key=lambda p: p[0], reverse=True)]
     collect = CellCollector(todo)
     for cells in (executor or InProcessExecutor()).run(pieces, progress):
         for cell in collect.add(cells):
