@@ -38,3 +38,5 @@ INITIAL_GAIN = 1.84  # "up to an 184% increase in accumulated reward during the 
 CONVERGED_GAIN = 0.53  # "up to 53% more reward ... after reaching convergence in large mazes"
 #: Where the "after convergence" claim applies: (problem, smallest variant), mazes m >= 6.
 CONVERGED_CLAIM = ("maze", 6)
+#: The cells the paper ran, which its claims are about: cart pole and the mazes 3..8.
+PAPER_CELLS = frozenset({("cartpole", None), *(("maze", m) for m in range(3, 9))})

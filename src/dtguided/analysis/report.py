@@ -298,6 +298,8 @@ def _claims_section(cells: list[Cell], preset: str) -> Section | None:
     for guided, baseline in pairs:
         row, (first, last) = _pair_row(guided, baseline)
         rows.append(row)
+        if (guided.problem, guided.variant) not in paper_values.PAPER_CELLS:
+            continue  # the claims are about the paper's cells
         if first is not None:
             initial.append((first, guided.name))
         if last is not None and _large(guided):
@@ -305,6 +307,12 @@ def _claims_section(cells: list[Cell], preset: str) -> Section | None:
     section.tables.append(Table(_claims_header(), rows, caption))
     missing = [p for p in _problems([g for g, _ in pairs]) if return_range(p) is None]
     section.text += [_not_loaded(p, "gains") for p in missing]
+    if not any((g.problem, g.variant) in paper_values.PAPER_CELLS for g, _ in pairs):
+        section.text.append(
+            "The paper's claims are about its cells (cart pole, mazes 3..8); there is none "
+            "here, so they are not tested: the table gives the gains on these cells."
+        )
+        return section
     if initial:
         section.text.append(_verdict("initial phase", initial, paper_values.INITIAL_GAIN))
     section.text.append(_converged_verdict(converged))
