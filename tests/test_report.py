@@ -49,3 +49,25 @@ def test_a_gain_is_reported_only_away_from_the_worst_return(tmp_path):
     healthy = np.full((20, 60), 0.0) + rng.normal(0.0, 0.01, (20, 60))  # 1.0 above R_worst
     row = _claims_rows(tmp_path / "healthy", healthy + 0.5, healthy)[0]
     assert row[2].startswith("+50% [") and row[4].startswith("+50% [")  # 0.5 / 1.0
+
+
+def _claims(tmp_path, variant: int):
+    rng = np.random.default_rng(1)
+    baseline = rng.normal(0.0, 0.01, (20, 60))
+    with Store(tmp_path) as store:
+        store.write_cell(_cell("dt-ppo", baseline + 0.9, variant))
+        store.write_cell(_cell("ppo", baseline, variant))
+    with Store(tmp_path, read_only=True) as store:
+        sections = build(store, tmp_path)
+    return next(s for s in sections if s.title.startswith("The headline claims"))
+
+
+def test_the_papers_claims_are_judged_on_the_papers_cells_only(tmp_path):
+    """A +90% gain on the 5x5 maze judges the paper's claim; on a 16x16 maze (the beyond
+    study's) the same gain is tabled but judges nothing."""
+    paper = _claims(tmp_path / "paper", 5)
+    assert any(text.startswith("initial phase: the largest gain is +90%") for text in paper.text)
+    beyond = _claims(tmp_path / "beyond", 16)
+    assert beyond.tables[0].rows[0][2].startswith("+90% [")
+    assert not any(text.startswith("initial phase") for text in beyond.text)
+    assert any("not tested" in text for text in beyond.text)
