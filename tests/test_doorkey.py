@@ -15,10 +15,8 @@ import pytest
 from dtguided import cli
 from dtguided.algos import configure, train
 from dtguided.envs.doorkey import (
-    CHANNELS,
     CLOSED,
     FORWARD,
-    KEY,
     LOCKED,
     OPEN,
     PICK_UP,
@@ -86,9 +84,9 @@ def test_a_hand_played_episode():
     assert [bool(ts.terminated) for ts in steps] == [False] * 13 + [True]
     assert float(steps[-1].reward) == pytest.approx(1 - 0.9 * 14 / 250)
     assert all(float(ts.reward) == 0 for ts in steps[:-1])
-    # The carried key is not drawn; the open door is.
-    grid = np.asarray(steps[-1].obs).reshape(5, 5, CHANNELS)
-    assert grid[..., KEY].sum() == 0
+    # The observation: agent (3, 3) facing down, key (1, 1) carried, door (2, 1) open, goal.
+    expected = [3, 3, 0, 1, 0, 0, 1, 1, 1, 2, 1, 0, 0, 1, 3, 3]
+    np.testing.assert_array_equal(steps[-1].obs, expected)
 
 
 def test_the_rules():

@@ -13,9 +13,11 @@ front of the door unlocks and opens it when the agent carries the key, opens a c
 closes an open one. Reward ``1 - 0.9 * t / (10 N^2)`` on reaching the goal, which ends the
 episode; 0 otherwise; truncated after ``10 N^2`` steps.
 
-Observation: the whole grid (MiniGrid's fully observable view), one channel per kind of cell,
-flattened: wall, key, locked door, closed door, open door, goal, and the agent facing each of
-the four directions. The carried key is not drawn, as in MiniGrid.
+Observation: the whole state as 16 numbers (as the maze's is its cell): the agent's (x, y)
+and its direction one-hot, the key's (x, y) and whether the agent carries it, the door's
+(x, y) and its state one-hot (locked, closed, open), the goal's (x, y). MiniGrid's default
+is a partial 7 x 7 egocentric image; a one-hot image of the whole grid would cost the network
+``N^2`` x 10 inputs (2,560 at N = 16) for the same information.
 """
 
 from __future__ import annotations
@@ -32,9 +34,17 @@ TURN_LEFT, TURN_RIGHT, FORWARD, PICK_UP, TOGGLE = range(5)
 #: MiniGrid's directions: right (+x), down (+y), left, up, as (dx, dy).
 DIRECTIONS = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int32)
 LOCKED, CLOSED, OPEN = 0, 1, 2
-WALL, KEY, LOCKED_DOOR, CLOSED_DOOR, OPEN_DOOR, GOAL, AGENT = range(7)
-#: Channels of a cell: the six kinds of object, then the agent facing each direction.
-CHANNELS = AGENT + len(DIRECTIONS)
+#: Where each part of the state sits in the observation.
+POS, DIRECTION, KEY, CARRYING, DOOR, DOOR_STATE, GOAL = (
+    slice(0, 2),
+    slice(2, 6),
+    slice(6, 8),
+    8,
+    slice(9, 11),
+    slice(11, 14),
+    slice(14, 16),
+)
+OBS_SIZE = 16
 STEPS_PER_CELL = 10
 MIN_SIZE, MAX_SIZE = 5, 32
 
@@ -60,7 +70,7 @@ class DoorKey:
         if not MIN_SIZE <= size <= MAX_SIZE:
             raise ValueError(f"doorkey size must be in {MIN_SIZE}..{MAX_SIZE}, got {size}")
         self.size = size
-        self.obs_shape = (size * size * CHANNELS,)
+        self.obs_shape = (OBS_SIZE,)
 
     def default_params(self) -> tuple:
         return ()
@@ -79,23 +89,16 @@ class DoorKey:
         return border | ((xs == state.split) & (ys != state.door_row))
 
     def observe(self, state: DoorKeyState) -> jax.Array:
-        xs, ys = jnp.meshgrid(jnp.arange(self.size), jnp.arange(self.size))
-
-        def at(cell: jax.Array) -> jax.Array:
-            return (xs == cell[0]) & (ys == cell[1])
-
-        door = at(jnp.stack([state.split, state.door_row]))
-        agent = at(state.pos)
-        planes = [
-            self.walls(state),
-            at(state.key) & ~state.carrying,
-            door & (state.door == LOCKED),
-            door & (state.door == CLOSED),
-            door & (state.door == OPEN),
-            at(self.goal()),
-            *(agent & (state.direction == d) for d in range(len(DIRECTIONS))),
+        parts = [
+            state.pos,
+            jax.nn.one_hot(state.direction, len(DIRECTIONS)),
+            state.key,
+            state.carrying[None],
+            jnp.stack([state.split, state.door_row]),
+            jax.nn.one_hot(state.door, 3),
+            self.goal(),
         ]
-        return jnp.stack(planes, axis=-1).astype(jnp.float32).reshape(-1)
+        return jnp.concatenate([jnp.asarray(p, jnp.float32) for p in parts])
 
     def reset(self, key: jax.Array, params) -> tuple[jax.Array, DoorKeyState]:
         del params

@@ -10,9 +10,9 @@ an action that changes nothing (a blocked move, a pick-up or toggle with nothing
 costs a step, as does closing the open door. Both rooms are free of obstacles, so the plan is
 sound; it is not optimal (the turn count ignores the turn that the last step needs).
 
-The observation shows the grid (the key vanishes when picked up, the door's state is drawn),
-so what the plan needs to know (has the key, is the door open) is read from it: the utility
-needs no learned belief, unlike the maze's learned walls.
+The observation holds the whole state (whether the agent has the key, whether the door is
+open), so the plan reads what it needs from it: the utility needs no learned belief, unlike
+the maze's learned walls.
 """
 
 from __future__ import annotations
@@ -23,28 +23,23 @@ import jax
 import jax.numpy as jnp
 
 from dtguided.envs.doorkey import (
-    AGENT,
-    CHANNELS,
-    CLOSED_DOOR,
+    CARRYING,
+    DIRECTION,
     DIRECTIONS,
+    DOOR,
+    DOOR_STATE,
     GOAL,
     KEY,
-    LOCKED_DOOR,
+    LOCKED,
     MAX_SIZE,
     MIN_SIZE,
-    OPEN_DOOR,
-    WALL,
+    OPEN,
+    POS,
     DoorKey,
 )
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import stateless
 from dtguided.problems.problem import Problem, Variants, register_problem
-
-
-def _find(plane: jax.Array) -> jax.Array:
-    """The (x, y) of a plane's (first) marked cell ``[y, x]``."""
-    index = jnp.argmax(plane.reshape(-1))
-    return jnp.stack([index % plane.shape[1], index // plane.shape[1]]).astype(jnp.int32)
 
 
 def _turns(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -75,22 +70,25 @@ RIGHT = 0
 
 def _plan(obs: jax.Array, env_params) -> jax.Array:
     del env_params
-    side = round((obs.shape[0] // CHANNELS) ** 0.5)
-    grid = obs.reshape(side, side, CHANNELS) > 0.5
-    pos = _find(jnp.any(grid[..., AGENT:], axis=-1))
-    direction = jnp.argmax(grid[pos[1], pos[0], AGENT:]).astype(jnp.int32)
-    key_on_grid = jnp.any(grid[..., KEY])
-    key = _find(grid[..., KEY])
-    door_shut = jnp.any(grid[..., LOCKED_DOOR] | grid[..., CLOSED_DOOR])
-    door = _find(grid[..., LOCKED_DOOR] | grid[..., CLOSED_DOOR] | grid[..., OPEN_DOOR])
+    cell = obs.astype(jnp.int32)
+    pos, key, door, goal = cell[POS], cell[KEY], cell[DOOR], cell[GOAL]
+    direction = jnp.argmax(obs[DIRECTION]).astype(jnp.int32)
+    key_on_grid = obs[CARRYING] < 0.5
+    door_state = jnp.argmax(obs[DOOR_STATE])
+    door_shut = door_state != OPEN
+    side = goal[0] + 2
+
+    def wall(at: jax.Array) -> jax.Array:
+        border = jnp.any((at == 0) | (at == side - 1), axis=-1)
+        return border | ((at[..., 0] == door[0]) & (at[..., 1] != door[1]))
+
     before_door, through = door - jnp.array([1, 0]), door + jnp.array([1, 0])
-    goal = _find(grid[..., GOAL])
     moves = jnp.asarray(DIRECTIONS)
     # From the doorway the only way on is right: the wall column is above and below it.
     door_to_goal = 1 + _steps_to(through, RIGHT, goal, -1)
     # Where the agent can stand to pick up the key: a free cell beside it, facing it.
     stands = key[None, :] - moves
-    free_stands = ~grid[stands[:, 1], stands[:, 0], WALL]
+    free_stands = ~wall(stands)
 
     def steps_left(pos, direction, key_on_grid, door_shut) -> jax.Array:
         """The plan's actions from this pose to the goal."""
@@ -108,14 +106,14 @@ def _plan(obs: jax.Array, env_params) -> jax.Array:
 
     here = steps_left(pos, direction, key_on_grid, door_shut)
     front = pos + moves[direction]
-    ahead = grid[front[1], front[0]]
-    blocked = ahead[WALL] | ahead[KEY] | ahead[LOCKED_DOOR] | ahead[CLOSED_DOOR]
+    key_ahead = jnp.all(front == key) & key_on_grid
+    door_ahead = jnp.all(front == door)
+    blocked = wall(front) | key_ahead | (door_ahead & door_shut)
     forward = jnp.where(blocked, here, steps_left(front, direction, key_on_grid, door_shut))
-    pick_up = jnp.where(ahead[KEY], steps_left(pos, direction, False, door_shut), here)
-    at_door = ahead[LOCKED_DOOR] | ahead[CLOSED_DOOR] | ahead[OPEN_DOOR]
-    opens = ahead[CLOSED_DOOR] | (ahead[LOCKED_DOOR] & ~key_on_grid)
-    toggled = jnp.where(opens, False, jnp.where(ahead[OPEN_DOOR], True, door_shut))
-    toggle = jnp.where(at_door, steps_left(pos, direction, key_on_grid, toggled), here)
+    pick_up = jnp.where(key_ahead, steps_left(pos, direction, False, door_shut), here)
+    # Toggling opens a closed door, a locked one with the key, and closes an open one.
+    opens = door_shut & ((door_state != LOCKED) | ~key_on_grid)
+    toggle = jnp.where(door_ahead, steps_left(pos, direction, key_on_grid, ~opens), here)
     left = steps_left(pos, (direction - 1) % 4, key_on_grid, door_shut)
     right = steps_left(pos, (direction + 1) % 4, key_on_grid, door_shut)
     return -(1.0 + jnp.stack([left, right, forward, pick_up, toggle]))
