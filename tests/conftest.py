@@ -1,6 +1,7 @@
 """Shared helpers: a breadth-first search over a maze's openings (the independent reference),
 and the suite's own folders for what the code would otherwise write outside the test's
-temporary folders (IL PPO's expert cache, Stable-Baselines3's logger folders)."""
+temporary folders (IL PPO's expert cache, compiled programs, Stable-Baselines3's logger
+folders)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from collections import deque
 import numpy as np
 import pytest
 
+from dtguided.cache import JAX_CACHE_VARIABLE, use_compilation_cache
 from dtguided.envs.maze import MOVES
 
 
@@ -29,11 +31,17 @@ def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:
 def _private_folders(tmp_path_factory):
     """``DTGUIDED_CACHE`` and ``SB3_LOGDIR`` (SB3 makes a folder in the system's temporary
     directory at every ``learn`` otherwise) in this session's temporary folder; subprocesses
-    inherit them."""
+    inherit them. The session keeps compiled programs there, as the command does, so that
+    the tests' subprocesses (workers, the command) load what the suite compiled before."""
+    import jax
+
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("DTGUIDED_CACHE", str(tmp_path_factory.mktemp("dtguided-cache")))
         patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3-logs")))
+        patch.delenv(JAX_CACHE_VARIABLE, raising=False)
+        use_compilation_cache()
         yield
+        jax.config.update("jax_compilation_cache_dir", None)
 
 
 @pytest.fixture

@@ -200,3 +200,31 @@ def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatc
     alone = train(problem.runs(configure("dt-ppo", problem, "paper"), (2, 3), 120))
     chunk = grid[grid["seed"].isin([2, 3])]
     assert alone.returns.ravel().tolist() == chunk["return"].tolist()
+
+
+@pytest.mark.slow
+def test_the_command_keeps_compiled_programs_and_gives_the_same_numbers(tmp_path):
+    """Two runs of one command share DTGUIDED_CACHE/xla: the second loads the first's
+    programs (the folder is filled by the first) and writes the same episodes;
+    DTGUIDED_COMPILATION_CACHE=0 keeps nothing."""
+    import os
+
+    from dtguided.cache import JAX_CACHE_VARIABLE
+
+    env = {k: v for k, v in os.environ.items() if k != JAX_CACHE_VARIABLE}
+    env["DTGUIDED_CACHE"] = str(tmp_path / "cache")
+    args = [sys.executable, "-m", "dtguided.cli", "train", "--env", "maze", "--agent", "dt-ppo"]
+    args += ["--seeds", "2", "--episodes", "3"]
+
+    def episodes(run: str) -> list[dict]:  # all but the wall-clock column
+        rows = csv.DictReader((tmp_path / run / "episodes.csv").open())
+        return [{k: v for k, v in row.items() if k != "wall_time"} for row in rows]
+
+    for run in ("first", "second"):
+        subprocess.run([*args, "--out", str(tmp_path / run)], env=env, check=True)
+        assert any((tmp_path / "cache" / "xla").iterdir())
+    assert episodes("first") == episodes("second")
+    off = {**env, "DTGUIDED_CACHE": str(tmp_path / "off"), "DTGUIDED_COMPILATION_CACHE": "0"}
+    subprocess.run([*args, "--out", str(tmp_path / "third")], env=off, check=True)
+    assert not (tmp_path / "off" / "xla").exists()
+    assert episodes("third") == episodes("first")

@@ -16,6 +16,7 @@ from pathlib import Path
 from dtguided.algos.method import Method, configure, get_method, method_names
 from dtguided.algos.presets import PRESETS
 from dtguided.algos.train import TrainingError
+from dtguided.cache import use_compilation_cache
 from dtguided.plugins import load_plugins
 from dtguided.problems.problem import Problem, get_problem, problem_names
 
@@ -724,6 +725,7 @@ def _load_plugins(argv: Sequence[str]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    use_compilation_cache()
     _load_plugins(argv)
     parser = build_parser()
     args = parser.parse_args(argv)

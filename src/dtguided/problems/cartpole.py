@@ -21,6 +21,7 @@ from dtguided.algos.networks import Params, actor_logits, init_actor_critic
 from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import check_preset
 from dtguided.algos.train import TrainingError, train_from
+from dtguided.cache import cache_dir
 from dtguided.envs.cartpole import CartPole, CartPoleParams
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility, stateless
@@ -51,10 +52,6 @@ def network_utility(params: Params, name: str = "ppo-expert") -> Utility:
         return actor_logits(belief, obs)
 
     return Utility(name, logits, init=lambda env_params: params)
-
-
-def _cache_dir() -> Path:
-    return Path(os.environ.get("DTGUIDED_CACHE", Path.home() / ".cache" / "dtguided"))
 
 
 def _load(path: Path, template: Params) -> Params:
@@ -102,7 +99,7 @@ def cartpole_expert(env: CartPole, config: PPOConfig) -> Params:
         "version": dtguided.__version__,
     }
     digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
-    path = _cache_dir() / "experts" / f"cartpole-{digest}.npz"
+    path = cache_dir() / "experts" / f"cartpole-{digest}.npz"
     if path.exists():
         return _load(path, init_actor_critic(0, env.obs_shape[0], env.num_actions, config.hidden))
     seeds = EXPERT_SEEDS

@@ -1,0 +1,35 @@
+"""dtguided's cache folder (``DTGUIDED_CACHE``, default ``~/.cache/dtguided``): IL PPO's trained
+experts, and XLA's compiled programs for the ``dtguided`` command.
+
+Compiling the training program takes most of a short command's time (about 10 s of 20 for
+50 seeds of PPO on cart pole here: ``benchmarks/RESULTS.md``). The command keeps XLA's
+executables in ``DTGUIDED_CACHE/xla`` (JAX's persistent compilation cache), so a second run
+of the same program, in this process or a worker, loads it instead; the executable is the
+same, so are the numbers. ``DTGUIDED_COMPILATION_CACHE=0`` turns it off. The library alone
+does not change JAX's configuration: :func:`use_compilation_cache` is the command's choice.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: The environment variable through which JAX reads the cache folder (workers inherit it).
+JAX_CACHE_VARIABLE = "JAX_COMPILATION_CACHE_DIR"
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("DTGUIDED_CACHE", Path.home() / ".cache" / "dtguided"))
+
+
+def use_compilation_cache() -> Path | None:
+    """Keep compiled programs in ``cache_dir() / "xla"`` for this process and the workers it
+    starts (unless ``DTGUIDED_COMPILATION_CACHE=0``); the folder, or None when off."""
+    if os.environ.get("DTGUIDED_COMPILATION_CACHE", "1") == "0":
+        return None
+    folder = Path(os.environ.get(JAX_CACHE_VARIABLE) or cache_dir() / "xla")
+    os.environ[JAX_CACHE_VARIABLE] = str(folder)
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    return folder
