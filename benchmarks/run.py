@@ -10,6 +10,7 @@ import argparse
 import os
 import platform
 import resource
+import tempfile
 import time
 from pathlib import Path
 
@@ -180,20 +181,24 @@ def grid_cost(spec: GridSpec) -> dict:
     return {"seconds": wall, "env_steps": steps}
 
 
-def train_command(seeds: int, episodes: int, workers: int) -> dict:
+def train_command(seeds: int, episodes: int, workers: int, cache: Path) -> dict:
     """``dtguided train`` (PPO, cart pole) as a user runs it: a whole process, imports, compile
-    and worker start included; env steps from its ``run.json``."""
+    and worker start included, with ``cache`` as its ``DTGUIDED_CACHE`` (compiled programs
+    kept there: empty for a first run); env steps from its ``run.json``."""
     import json
     import subprocess
     import sys
-    import tempfile
 
+    from dtguided.cache import JAX_CACHE_VARIABLE
+
+    env = {k: v for k, v in os.environ.items() if k != JAX_CACHE_VARIABLE}
+    env["DTGUIDED_CACHE"] = str(cache)
     with tempfile.TemporaryDirectory() as folder:
         command = [sys.executable, "-m", "dtguided.cli", "train", "--env", "cartpole"]
         command += ["--agent", "ppo", "--seeds", str(seeds), "--episodes", str(episodes)]
         command += ["--workers", str(workers), "--out", folder]
         start = time.perf_counter()
-        finished = subprocess.run(command, capture_output=True, text=True)
+        finished = subprocess.run(command, capture_output=True, text=True, env=env)
         wall = time.perf_counter() - start
         if finished.returncode != 0:
             raise RuntimeError(f"{' '.join(command)} failed:\n{finished.stderr}")
@@ -269,21 +274,24 @@ def main(argv: list[str] | None = None) -> int:
         )
     train_seeds, train_episodes = (4, 5) if tiny else (100, 500)
     counts = (1,) if tiny else (1, len(available_cores()))
-    whole = {w: train_command(train_seeds, train_episodes, w) for w in counts}
-    for workers, measured in whole.items():
-        note(
-            f"dtguided train, PPO, cart pole, {train_seeds} seeds x {train_episodes} episodes, "
-            f"{workers} worker(s), whole process",
-            f"{measured['steps_per_s']:,.0f} steps/s ({measured['seconds']:.0f} s)"
-            + ("" if sb3 is None else f", {measured['steps_per_s'] / sb3_rate:.1f}x SB3"),
-        )
+    for workers in counts:
+        with tempfile.TemporaryDirectory() as cache:
+            for run in ("first run",) if tiny else ("first run", "repeated"):
+                measured = train_command(train_seeds, train_episodes, workers, Path(cache))
+                note(
+                    f"dtguided train, PPO, cart pole, {train_seeds} seeds x {train_episodes} "
+                    f"episodes, {workers} worker(s), whole process, {run}",
+                    f"{measured['steps_per_s']:,.0f} steps/s ({measured['seconds']:.0f} s)"
+                    + ("" if sb3 is None else f", {measured['steps_per_s'] / sb3_rate:.1f}x SB3"),
+                )
     news = [("acrobot",), ("mountaincar",), ("catch",), ("fourrooms",), ("breakout",)]
-    for name, *variants in [] if tiny else [*news, ("maze", 16), ("maze", 32)]:
+    bigger = [("doorkey", 5), ("doorkey", 16), ("maze", 16), ("maze", 32)]
+    for name, *variants in [] if tiny else [*news, *bigger]:
         if get_problem(name).missing() is not None:
             note(f"engine PPO, {name}", "needs the extra dtguided[gymnax]")
             continue
         rate = engine_rate(Setting(name, *variants), "ppo", seeds_main, 1, repeats)
-        shown = name if not variants else f"{variants[0]}x{variants[0]} maze"
+        shown = name if not variants else f"{name} {variants[0]}x{variants[0]}"
         note(
             f"engine PPO, {shown}, {seeds_main} seeds",
             f"{rate['steps_per_s']:,.0f} steps/s (compile {rate['compile_s']:.1f} s)",
