@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -206,9 +207,7 @@ def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatc
 def test_the_command_keeps_compiled_programs_and_gives_the_same_numbers(tmp_path):
     """Two runs of one command share DTGUIDED_CACHE/xla: the second loads the first's
     programs (the folder is filled by the first) and writes the same episodes;
-    DTGUIDED_COMPILATION_CACHE=0 keeps nothing."""
-    import os
-
+    :func:`test_the_compilation_cache_can_be_turned_off`."""
     from dtguided.cache import JAX_CACHE_VARIABLE
 
     env = {k: v for k, v in os.environ.items() if k != JAX_CACHE_VARIABLE}
@@ -224,7 +223,12 @@ def test_the_command_keeps_compiled_programs_and_gives_the_same_numbers(tmp_path
         subprocess.run([*args, "--out", str(tmp_path / run)], env=env, check=True)
         assert any((tmp_path / "cache" / "xla").iterdir())
     assert episodes("first") == episodes("second")
-    off = {**env, "DTGUIDED_CACHE": str(tmp_path / "off"), "DTGUIDED_COMPILATION_CACHE": "0"}
-    subprocess.run([*args, "--out", str(tmp_path / "third")], env=off, check=True)
-    assert not (tmp_path / "off" / "xla").exists()
-    assert episodes("third") == episodes("first")
+
+
+def test_the_compilation_cache_can_be_turned_off(monkeypatch, tmp_path):
+    from dtguided.cache import JAX_CACHE_VARIABLE, use_compilation_cache
+
+    monkeypatch.setenv("DTGUIDED_COMPILATION_CACHE", "0")
+    monkeypatch.delenv(JAX_CACHE_VARIABLE)
+    assert use_compilation_cache() is None
+    assert JAX_CACHE_VARIABLE not in os.environ
