@@ -206,8 +206,7 @@ def test_train_in_chunks_on_workers_gives_the_grids_numbers(tmp_path, monkeypatc
 @pytest.mark.slow
 def test_the_command_keeps_compiled_programs_and_gives_the_same_numbers(tmp_path):
     """Two runs of one command share DTGUIDED_CACHE/xla: the second loads the first's
-    programs (the folder is filled by the first) and writes the same episodes;
-    :func:`test_the_compilation_cache_can_be_turned_off`."""
+    programs (the folder is filled by the first) and writes the same episodes."""
     from dtguided.cache import JAX_CACHE_VARIABLE
 
     env = {k: v for k, v in os.environ.items() if k != JAX_CACHE_VARIABLE}
