@@ -151,7 +151,7 @@ def test_the_utility_is_the_plans_cost_to_go_and_its_argmax_is_a_shortest_path(s
     for seed in range(12):
         obs, state = env.reset(jax.random.key(seed), ())
         optimal = _shortest(env, state)
-        assert -float(utility(obs).max()) == optimal, seed  # U = -(actions left after a)
+        assert -float(utility(obs).max()) == optimal, seed  # U = -(1 + actions left after a)
         for _ in range(optimal):  # greedy on U follows a shortest path
             ts = step(state, jnp.argmax(utility(obs)))
             obs, state = ts.obs, ts.state

@@ -77,6 +77,30 @@ def test_stored_guidance_gives_ratio_one_before_training():
     _assert_ratio_one(model)
 
 
+def test_a_predict_between_acting_and_storing_leaves_the_buffer_right():
+    """An evaluation callback predicts on other observations between the rollout's action and
+    the buffer's ``add``: the stored term is still the acting one (ratio 1)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Evaluating(BaseCallback):
+        def _on_step(self) -> bool:
+            self.model.predict(np.full(4, 0.15, dtype=np.float32))
+            return True
+
+    model = DTGuidedPPO(
+        "MlpPolicy",
+        _cartpole(),
+        utility=batched(cartpole_utility),
+        n_steps=128,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+    )
+    _, callback = model._setup_learn(128, Evaluating())
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=128)
+    _assert_ratio_one(model)
+
+
 def test_current_guidance_weighs_the_stored_log_prior_at_each_minibatch():
     """``current`` stores log p_DT; a constant w gives the stored term's ratio of 1, and the
     authors' per-call w evaluates minibatch k with w = 1 - 1e-4 (env steps + k)."""
@@ -118,6 +142,11 @@ def test_distillation_adds_the_gradient_of_the_kl_to_its_target(target):
     net = model.policy.action_net(model.policy._latents(obs[:, :4])[0])
     fused = torch.log_softmax(net + obs[:, 4:6], -1).detach()
     torch.testing.assert_close(obs[:, 6:8], fused)  # no update yet: collected is fused
+    with torch.no_grad():  # as after some gradient steps: the two targets now differ
+        model.policy.action_net.weight.mul_(3.0).add_(0.5)
+    net = model.policy.action_net(model.policy._latents(obs[:, :4])[0])
+    fused = torch.log_softmax(net + obs[:, 4:6], -1).detach()
+    assert (fused - obs[:, 6:8]).abs().max() > 1e-2
     model.guide.distillation = 0.0
     plain = _gradients(model, obs, actions)
     _, plain_log_prob, _ = model.policy.evaluate_actions(obs, actions)

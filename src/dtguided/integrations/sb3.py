@@ -172,8 +172,12 @@ class DTGuidedPolicy(ActorCriticPolicy):
     guide: Guide | None = None
     env_steps: int = 0
     minibatches: int = 0
+    #: The last rollout action's stored term and log-probs (set by ``forward`` only: a
+    #: ``predict`` between acting and the buffer's ``add``, as an evaluation callback makes,
+    #: does not overwrite them).
     last_guidance: np.ndarray | None = None
     last_log_probs: np.ndarray | None = None
+    stored_term: np.ndarray | None = None
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, *args, **kw):
         if not isinstance(action_space, spaces.Discrete):
@@ -184,7 +188,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
 
     def _split(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
         """(observations, the guidance term, the collected log-probs where the buffer gave
-        them)."""
+        them); ``stored_term`` is what the buffer would store for raw observations."""
         raw = self.observation_space.shape[0]
         actions = int(self.action_space.n)
         if obs.shape[-1] == raw + 2 * actions:
@@ -198,7 +202,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
             acting, stored = self.guide.terms(
                 obs.detach().cpu().numpy(), actions, self.env_steps, self.minibatches
             )
-        self.last_guidance = stored
+        self.stored_term = stored
         return obs, th.as_tensor(acting, device=obs.device), None
 
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -228,10 +232,12 @@ class DTGuidedPolicy(ActorCriticPolicy):
         return _WithLoss.apply(log_prob, self.guide.distillation * kl)
 
     def forward(self, obs: th.Tensor, deterministic: bool = False):
-        obs, guidance, _ = self._split(obs)
+        obs, guidance, collected = self._split(obs)
         latent_pi, latent_vf = self._latents(obs)
         distribution = self._distribution(latent_pi, guidance)
-        self.last_log_probs = distribution.distribution.logits.detach().cpu().numpy()
+        if collected is None:  # acting in the rollout: what the buffer stores with the step
+            self.last_guidance = self.stored_term
+            self.last_log_probs = distribution.distribution.logits.detach().cpu().numpy()
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
         return actions.reshape((-1, *self.action_space.shape)), self.value_net(latent_vf), log_prob

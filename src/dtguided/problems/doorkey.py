@@ -1,14 +1,12 @@
 """DoorKey (MiniGrid's key-and-door gridworld, ``envs/doorkey.py``) in sizes 5 to 32.
 
-Utility: the designer's plan of subgoals, read from the observation: the key while it lies on
-the grid, then the door until it is open, then the doorway while the agent is still in the left
-room, then the goal. Each action is valued by minus the steps left to the subgoal after it:
-the Manhattan distance (to a cell next to the key or a closed door, onto an open door or the
-goal) plus the turns needed to face a direction that shortens it and is not walled off.
-Picking up the key in front, or opening the door in front, is worth +1 (the subgoal reached);
-an action that changes nothing (a blocked move, a pick-up or toggle with nothing to act on)
-costs a step, as does closing the open door. Both rooms are free of obstacles, so the plan is
-sound; it is not optimal (the turn count ignores the turn that the last step needs).
+Utility: the designer's plan, "key, door, doorway, goal", read from the observation. Each
+action is valued by minus its own step and the plan's actions left after it:
+``U(s, a) = -(1 + steps_left(s'))``, where the actions left are the moves of a shortest path
+plus its turns, leg by leg: to a free cell beside the key facing it, the pick-up, to the cell
+before the door facing it, opening it (if shut), through the doorway, to the goal. Both rooms
+are open rectangles, so this is the exact cost to go of every state (tested against a search
+of the env over every reachable state): ``-max_a U(s, a)`` is the fewest actions left.
 
 The observation holds the whole state (whether the agent has the key, whether the door is
 open), so the plan reads what it needs from it: the utility needs no learned belief, unlike
