@@ -10,7 +10,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from dtguided.cache import JAX_CACHE_VARIABLE, use_compilation_cache
+from dtguided.cache import JAX_CACHE_VARIABLE, compilation_cache
 from dtguided.envs.maze import MOVES
 
 
@@ -33,15 +33,12 @@ def _private_folders(tmp_path_factory):
     directory at every ``learn`` otherwise) in this session's temporary folder; subprocesses
     inherit them. The session keeps compiled programs there, as the command does, so that
     the tests' subprocesses (workers, the command) load what the suite compiled before."""
-    import jax
-
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("DTGUIDED_CACHE", str(tmp_path_factory.mktemp("dtguided-cache")))
         patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3-logs")))
         patch.delenv(JAX_CACHE_VARIABLE, raising=False)
-        use_compilation_cache()
-        yield
-        jax.config.update("jax_compilation_cache_dir", None)
+        with compilation_cache():
+            yield
 
 
 @pytest.fixture

@@ -224,10 +224,21 @@ def test_the_command_keeps_compiled_programs_and_gives_the_same_numbers(tmp_path
     assert episodes("first") == episodes("second")
 
 
-def test_the_compilation_cache_can_be_turned_off(monkeypatch, tmp_path):
-    from dtguided.cache import JAX_CACHE_VARIABLE, use_compilation_cache
+def test_the_compilation_cache_is_the_commands_alone(monkeypatch, tmp_path):
+    """On for the block and its workers, restored after (Python code that calls ``main``
+    keeps its JAX configuration); ``DTGUIDED_COMPILATION_CACHE=0`` turns it off."""
+    import jax
 
-    monkeypatch.setenv("DTGUIDED_COMPILATION_CACHE", "0")
+    from dtguided.cache import JAX_CACHE_VARIABLE, compilation_cache
+
     monkeypatch.delenv(JAX_CACHE_VARIABLE)
-    assert use_compilation_cache() is None
+    monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path))
+    outside = jax.config.jax_compilation_cache_dir
+    with compilation_cache() as folder:
+        assert folder == tmp_path / "xla" and os.environ[JAX_CACHE_VARIABLE] == str(folder)
+        assert jax.config.jax_compilation_cache_dir == str(folder)
     assert JAX_CACHE_VARIABLE not in os.environ
+    assert jax.config.jax_compilation_cache_dir == outside
+    monkeypatch.setenv("DTGUIDED_COMPILATION_CACHE", "0")
+    with compilation_cache() as folder:
+        assert folder is None and JAX_CACHE_VARIABLE not in os.environ

@@ -258,7 +258,10 @@ def test_the_beyond_study_gives_each_cell_its_episodes():
     cells = {(job.problem, v): job.episodes for job in jobs(spec) for v in job.pending}
     assert cells == BEYOND_EPISODES
     quick = scale_spec("quick", study="beyond")
-    assert quick.cell_episodes == {("doorkey", 5): 40, ("maze", 16): 4, ("catch", None): 1000}
+    cells = {(job.problem, v): job.episodes for job in jobs(quick) for v in job.pending}
+    assert cells == {("doorkey", 5): 40, ("maze", 16): 4, ("catch", None): 1000}
+    acrobot = scale_spec("quick", problems=["acrobot"], study="beyond")
+    assert [job.episodes for job in jobs(acrobot)] == [20, 20, 20]
     assert scale_spec("quick", episodes=3, study="beyond").cell_episodes == {}
 
 

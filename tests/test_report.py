@@ -51,23 +51,27 @@ def test_a_gain_is_reported_only_away_from_the_worst_return(tmp_path):
     assert row[2].startswith("+50% [") and row[4].startswith("+50% [")  # 0.5 / 1.0
 
 
-def _claims(tmp_path, variant: int):
+def _claims(tmp_path, *variants: int):
     rng = np.random.default_rng(1)
     baseline = rng.normal(0.0, 0.01, (20, 60))
     with Store(tmp_path) as store:
-        store.write_cell(_cell("dt-ppo", baseline + 0.9, variant))
-        store.write_cell(_cell("ppo", baseline, variant))
+        for variant in variants:
+            store.write_cell(_cell("dt-ppo", baseline + 0.9 + 0.01 * variant, variant))
+            store.write_cell(_cell("ppo", baseline, variant))
     with Store(tmp_path, read_only=True) as store:
         sections = build(store, tmp_path)
     return next(s for s in sections if s.title.startswith("The headline claims"))
 
 
 def test_the_papers_claims_are_judged_on_the_papers_cells_only(tmp_path):
-    """A +90% gain on the 5x5 maze judges the paper's claim; on a 16x16 maze (the beyond
-    study's) the same gain is tabled but judges nothing."""
+    """A gain on the 5x5 maze judges the paper's claim; on a 16x16 maze (the beyond study's)
+    a gain is tabled but judges nothing, alone or beside the paper's cells."""
     paper = _claims(tmp_path / "paper", 5)
-    assert any(text.startswith("initial phase: the largest gain is +90%") for text in paper.text)
+    assert any(text.startswith("initial phase: the largest gain is +95%") for text in paper.text)
+    mixed = _claims(tmp_path / "mixed", 5, 16)  # maze16's larger gain judges nothing
+    assert any(text.startswith("initial phase: the largest gain is +95%") for text in mixed.text)
+    assert any(text.startswith("maze16: beyond the paper's cells") for text in mixed.text)
     beyond = _claims(tmp_path / "beyond", 16)
-    assert beyond.tables[0].rows[0][2].startswith("+90% [")
+    assert beyond.tables[0].rows[0][2].startswith("+106% [")
     assert not any(text.startswith("initial phase") for text in beyond.text)
     assert any("not tested" in text for text in beyond.text)

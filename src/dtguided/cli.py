@@ -16,7 +16,7 @@ from pathlib import Path
 from dtguided.algos.method import Method, configure, get_method, method_names
 from dtguided.algos.presets import PRESETS
 from dtguided.algos.train import TrainingError
-from dtguided.cache import use_compilation_cache
+from dtguided.cache import compilation_cache
 from dtguided.plugins import load_plugins
 from dtguided.problems.problem import Problem, get_problem, problem_names
 
@@ -725,11 +725,11 @@ def _load_plugins(argv: Sequence[str]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    use_compilation_cache()
-    _load_plugins(argv)
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return args.handler(args, args.parser)
+    with compilation_cache():
+        _load_plugins(argv)
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        return args.handler(args, args.parser)
 
 
 if __name__ == "__main__":

@@ -316,6 +316,11 @@ def _claims_section(cells: list[Cell], preset: str) -> Section | None:
     if initial:
         section.text.append(_verdict("initial phase", initial, paper_values.INITIAL_GAIN))
     section.text.append(_converged_verdict(converged))
+    beyond = [g.name for g, _ in pairs if (g.problem, g.variant) not in paper_values.PAPER_CELLS]
+    if beyond:
+        section.text.append(
+            f"{', '.join(beyond)}: beyond the paper's cells, in the table but not in the verdicts."
+        )
     return section
 
 
@@ -325,8 +330,8 @@ def _converged_verdict(converged: list[tuple[Estimate, str]]) -> str:
     if converged:
         return _verdict(f"after convergence, {where}", converged, paper_values.CONVERGED_GAIN)
     return (
-        f"No cell of {where} in the store: the paper's 'after convergence in large mazes' "
-        "claim is not tested here."
+        f"No cell of {where} among the paper's cells here: its 'after convergence in large "
+        "mazes' claim is not tested."
     )
 
 

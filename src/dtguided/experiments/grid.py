@@ -196,8 +196,9 @@ def run_grid(
     for key in done:
         if on_cell is not None:
             on_cell(key, False)
+    costs = {job: expected_cost(job) for job in todo}
     pieces = [
-        (expected_cost(job) * len(piece.seeds) / len(job.seeds), piece)
+        (costs[job] * len(piece.seeds) / len(job.seeds), piece)
         for job in todo
         for piece in chunks(job)
     ]
@@ -273,11 +274,13 @@ BEYOND_QUICK = (("doorkey", 5), ("maze", 16), ("catch", None))
 
 
 def _beyond(quick: bool) -> tuple[dict[str, tuple], dict[tuple[str, int | None], int]]:
-    cells = {c: e for c, e in BEYOND_EPISODES.items() if not quick or c in BEYOND_QUICK}
+    """The study's default problems with their variants, and every cell's episodes (a tenth
+    at the quick scale, for the cells that ``--problems`` or ``--variants`` choose too)."""
     problems: dict[str, tuple] = {}
-    for name, variant in cells:
-        problems[name] = (*problems.get(name, ()), variant)
-    episodes = {cell: max(1, e // 10) if quick else e for cell, e in cells.items()}
+    for name, variant in BEYOND_EPISODES:
+        if not quick or (name, variant) in BEYOND_QUICK:
+            problems[name] = (*problems.get(name, ()), variant)
+    episodes = {cell: max(1, e // 10) if quick else e for cell, e in BEYOND_EPISODES.items()}
     return problems, episodes
 
 
@@ -295,7 +298,8 @@ def scale_spec(
     scale (100 x 500, the problems' full variants), with any of its parts overridden.
 
     ``study="beyond"``: DT, PPO and DT-guided PPO on the problems beyond the paper's, each
-    cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale)."""
+    cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale; a cell
+    outside that table gets the scale's, and ``episodes`` overrides them all)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
