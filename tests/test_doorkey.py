@@ -158,6 +158,73 @@ def test_the_utility_is_the_plans_cost_to_go_and_its_argmax_is_a_shortest_path(s
         assert bool(ts.terminated), seed
 
 
+def _layouts(size: int):
+    """Every (split, door row, key cell) of a size, as reset draws them."""
+    for split in range(2, size - 2):
+        for row in range(1, size - 2):
+            for kx in range(1, split):
+                for ky in range(1, size - 1):
+                    yield split, row, (kx, ky)
+
+
+def _at(node, layout) -> DoorKeyState:
+    (x, y, direction, carrying, door), (split, row, key) = node, layout
+    return _state((x, y), direction, key, split, row, carrying, door)
+
+
+def _graph(env: DoorKey, layout) -> dict:
+    """Every state reachable from any start of ``layout``, as (x, y, direction, carrying,
+    door), with where each action leads (None: to the goal)."""
+    step = jax.jit(lambda s, a: env.step(None, s, a, ()))
+    split, _, key = layout
+    starts = [
+        (x, y, d, False, LOCKED)
+        for x in range(1, split)
+        for y in range(1, env.size - 1)
+        for d in range(4)
+        if (x, y) != key
+    ]
+    nexts, seen, queue = {}, set(starts), deque(starts)
+    while queue:
+        node = queue.popleft()
+        nexts[node] = []
+        for action in range(env.num_actions):
+            ts = step(_at(node, layout), jnp.int32(action))
+            s = ts.state
+            after = (*(int(v) for v in s.pos), int(s.direction), bool(s.carrying), int(s.door))
+            nexts[node].append(None if bool(ts.terminated) else after)
+            if not bool(ts.terminated) and after not in seen:
+                seen.add(after)
+                queue.append(after)
+    return nexts
+
+
+@pytest.mark.parametrize("size", [5, pytest.param(6, marks=pytest.mark.slow)])
+def test_the_utility_is_exact_in_every_reachable_state(size):
+    """Value iteration over every state reachable from any start of every layout (the agent
+    in the doorway, the door closed again from either side, the key beside a wall or in front
+    of the door): ``U(s, a) = -(1 + C(s'))`` for every action, C the fewest actions left
+    (0 where ``a`` reaches the goal)."""
+    env = DoorKey(size)
+    utility = jax.jit(lambda obs: doorkey_utility((), obs, ()))
+    layouts = list(_layouts(size))
+    checked = 0
+    for layout in layouts if size == 5 else layouts[::5]:  # 6x6: a fifth of its layouts
+        nexts = _graph(env, layout)
+        cost = dict.fromkeys(nexts, np.inf)
+        for _ in range(len(nexts)):  # Bellman-Ford on unit costs
+            new = {n: min(1 + (0 if m is None else cost[m]) for m in ms) for n, ms in nexts.items()}
+            if new == cost:
+                break
+            cost = new
+        for node, ms in nexts.items():
+            expected = [-(1 + (0 if m is None else cost[m])) for m in ms]
+            obs = env.observe(_at(node, layout))
+            np.testing.assert_array_equal(utility(obs), expected, str((layout, node)))
+            checked += 1
+    assert checked >= 6 * 64  # 5x5: 64 reachable states in each of its 6 layouts
+
+
 #: The DT agent's least margin over a uniform random policy (16 runs x 10 episodes; measured
 #: 2026-12-14: 0.95 against 0.12 on 5x5, 0.97 against 0.09 on 8x8, 0.98 against 0.03 on 16x16).
 MARGIN = 0.6
