@@ -14,6 +14,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from dtguided.algos.method import Method, configure, get_method, method_names
+from dtguided.algos.ppo import DISTILLATION_TARGETS
 from dtguided.algos.presets import PRESETS
 from dtguided.algos.train import TrainingError
 from dtguided.cache import compilation_cache
@@ -195,7 +196,7 @@ def _add_guidance_options(train) -> None:
     )
     train.add_argument(
         "--distillation-target",
-        choices=("collected", "fused"),
+        choices=DISTILLATION_TARGETS,
         help="DT-guided PPO: the guided policy that collected the rollout (default), or the "
         "fused policy rebuilt at every minibatch (sharpens toward the prior's argmax)",
     )

@@ -118,6 +118,10 @@ class Batch(NamedTuple):
     collected: jax.Array | None = None
 
 
+#: What the distillation pulls the network toward (:func:`distillation_loss`).
+DISTILLATION_TARGETS = ("collected", "fused")
+
+
 def distillation_loss(params: Params, batch: Batch) -> jax.Array:
     """``KL(target || pi_net)`` on the minibatch: pulls the network's own logits toward the
     guided policy, so that it has absorbed the prior's behaviour when the guidance weight

@@ -38,6 +38,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import RolloutBufferSamples
 
+from dtguided.algos.ppo import DISTILLATION_TARGETS
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import GuidanceSchedule, linear
@@ -97,7 +98,7 @@ class Guide:
             )
         if self.distillation < 0:
             raise ValueError(f"distillation must be >= 0, got {self.distillation}")
-        if self.distillation_target not in ("collected", "fused"):
+        if self.distillation_target not in DISTILLATION_TARGETS:
             raise ValueError(
                 f"unknown distillation_target {self.distillation_target!r}; "
                 "expected collected or fused"

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from dtguided.algos.method import Decision, Method, Source, register_method
 from dtguided.algos.networks import actor_logits, over_sequence
-from dtguided.algos.ppo import Batch, PPOConfig, update
+from dtguided.algos.ppo import DISTILLATION_TARGETS, Batch, PPOConfig, update
 from dtguided.algos.presets import check_preset, learner_ppo
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
@@ -67,7 +67,7 @@ class DTGuidedPPO(Method):
             )
         if self.distillation < 0:
             raise ValueError(f"distillation must be >= 0, got {self.distillation}")
-        if self.distillation_target not in ("collected", "fused"):
+        if self.distillation_target not in DISTILLATION_TARGETS:
             raise ValueError(
                 f"unknown distillation_target {self.distillation_target!r}; "
                 "expected collected or fused"
