@@ -110,8 +110,8 @@ class Uniform(Method):
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
-    def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
-        del utilities, env_steps, minibatches
+    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
+        del utilities, env_steps, minibatches, episode_step
         zeros = jnp.zeros(params["actor"][-1]["b"].shape, jnp.float32)
         return Decision(zeros, zeros, jnp.float32(0.0))
 

@@ -9,6 +9,7 @@ returns.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -43,8 +44,14 @@ class Demonstrations(NamedTuple):
     mask: jax.Array
 
 
-def expert_action(expert: Utility, belief: Belief, obs: jax.Array, env_params: Any) -> jax.Array:
-    return jnp.argmax(expert(belief, obs, env_params))
+#: ``act(key, utilities) -> action``: how a demonstrator picks its action from its utility.
+Act = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+def greedy(key: jax.Array, utilities: jax.Array) -> jax.Array:
+    """The expert's rule: the utility's argmax."""
+    del key
+    return jnp.argmax(utilities)
 
 
 def demonstrate(
@@ -55,24 +62,28 @@ def demonstrate(
     expert: Utility,
     episodes: int,
     steps: int,
+    act: Act = greedy,
 ) -> Demonstrations:
-    """Run ``expert`` (with its ``belief``) for ``episodes`` episodes, in a ``steps`` buffer."""
+    """Run ``expert`` (its belief revised after every step) for ``episodes`` episodes, in a
+    ``steps`` buffer, acting by ``act`` (the argmax unless told otherwise)."""
 
     def step(carry, step_key):
-        obs, state, done_episodes = carry
+        obs, state, belief, done_episodes = carry
         action_key, reset_key = jax.random.split(step_key)
-        action = expert_action(expert, belief, obs, env_params)
+        action = act(jax.random.fold_in(step_key, 1), expert(belief, obs, env_params))
         ts = env.step(action_key, state, action, env_params)
+        belief = expert.update(belief, obs, action, ts.obs, env_params)
         done = ts.terminated | ts.truncated
         reset_obs, reset_state = env.reset(reset_key, env_params)
         next_obs = jnp.where(done, reset_obs, ts.obs)
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
         record = Demonstrations(obs, action, ts.reward, done, done_episodes < episodes)
-        return (next_obs, next_state, done_episodes + done.astype(jnp.int32)), record
+        return (next_obs, next_state, belief, done_episodes + done.astype(jnp.int32)), record
 
     reset_key, run_key = jax.random.split(key)
     obs, state = env.reset(reset_key, env_params)
-    _, demos = jax.lax.scan(step, (obs, state, jnp.int32(0)), jax.random.split(run_key, steps))
+    start = (obs, state, belief, jnp.int32(0))
+    _, demos = jax.lax.scan(step, start, jax.random.split(run_key, steps))
     return demos
 
 

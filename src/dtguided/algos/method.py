@@ -6,6 +6,8 @@ role that the generic training program calls (Rejax's shape):
 - :meth:`Method.decide`: inside the jitted step, the logits it acts from, the guidance term
   stored with the transition and the guidance weight in force;
 - :meth:`Method.choose`: the action (a sample from those logits unless the method says else);
+- :meth:`Method.record`: what it keeps from the step for its own update beside PPO's
+  transition (a heuristic's value of the state and the next, whether a guide acted);
 - :meth:`Method.update`: inside the jitted iteration, what it learns from a rollout (given the
   run's env steps and minibatches so far, as ``decide`` is);
 - :meth:`Method.warm_start`: on the host, before training, what it does first (cloning an
@@ -41,6 +43,7 @@ class Decision(NamedTuple):
     logits: jax.Array  # the policy that acts (and that the transition's log-prob is under)
     guidance: jax.Array  # [num_actions]: stored with the transition, added to the actor's logits
     weight: jax.Array  # the guidance weight w in force (logged with each episode)
+    extras: Any = ()  # what the method keeps for its update (Method.record's default)
 
 
 class Source(Protocol):
@@ -48,6 +51,7 @@ class Source(Protocol):
 
     name: str
     has_expert: bool
+    return_range: tuple[float, float]
 
     def knowledge(self, preset: str) -> Knowledge: ...
 
@@ -112,15 +116,38 @@ class Method:
     ppo: PPOConfig
     #: The utility the training loop evaluates at every step (None: it needs none).
     utility: Utility | None = None
+    #: Whether :meth:`record` needs the utilities of the step's next observation too (the
+    #: training loop then evaluates the utility twice per step).
+    looks_ahead: ClassVar[bool] = False
 
     def decide(
-        self, params: Any, obs: jax.Array, utilities: jax.Array | None, env_steps, minibatches
+        self,
+        params: Any,
+        obs: jax.Array,
+        utilities: jax.Array | None,
+        env_steps,
+        minibatches,
+        episode_step,
     ) -> Decision:
+        """``episode_step``: the steps already taken in the current episode."""
         raise NotImplementedError
 
     def choose(self, key: jax.Array, decision: Decision, utilities: jax.Array | None):
         del utilities
         return jax.random.categorical(key, decision.logits)
+
+    def record(
+        self,
+        decision: Decision,
+        utilities: jax.Array | None,
+        next_utilities: jax.Array | None,
+        terminated: jax.Array,
+    ) -> Any:
+        """What the method keeps from one step beside PPO's transition (``Transition.extras``,
+        for its own ``update``); ``next_utilities`` (of the observation the step led to,
+        before any reset) only where it ``looks_ahead``. By default the decision's extras."""
+        del utilities, next_utilities, terminated
+        return decision.extras
 
     def update(
         self,
@@ -135,9 +162,12 @@ class Method:
         del env_steps, minibatches
         return update(learner, self.batch(learner, rollout, last_obs), key, self.ppo)
 
-    def batch(self, learner: LearnerState, rollout: Transition, last_obs: jax.Array) -> Batch:
-        """PPO's batch of the rollout: advantages and returns from the critic (GAE)."""
-        return rollout_batch(rollout, learner.params, last_obs, self.ppo)
+    def batch(
+        self, learner: LearnerState, rollout: Transition, last_obs: jax.Array, gamma=None
+    ) -> Batch:
+        """PPO's batch of the rollout: advantages and returns from the critic (GAE), with
+        ``gamma`` in place of PPO's where given."""
+        return rollout_batch(rollout, learner.params, last_obs, self.ppo, gamma)
 
     def warm_start(self, runs: Runs) -> WarmStart | None:
         del runs

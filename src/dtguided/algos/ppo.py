@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +71,7 @@ class Transition(NamedTuple):
     truncated: jax.Array  # it ended by the step cap, not in a terminal state
     next_obs: jax.Array  # the observation the step led to, before any reset
     guidance: jax.Array  # [num_actions]: w * log p_DT(obs), added to the actor's logits
+    extras: Any = ()  # what the method keeps from the step for its own update (Method.record)
 
 
 def policy_logits(params: Params, obs: jax.Array, guidance: jax.Array) -> jax.Array:
@@ -116,6 +117,8 @@ class Batch(NamedTuple):
     importance: jax.Array  # per-sample importance weight (1 for plain PPO)
     #: [num_actions]: log-probs of the policy that collected the sample (distillation's target)
     collected: jax.Array | None = None
+    #: [num_actions]: log p_DT of the sample's state (the target of :func:`prior_kl`)
+    log_prior: jax.Array | None = None
 
 
 #: What the distillation pulls the network toward (:func:`distillation_loss`).
@@ -137,14 +140,21 @@ def distillation_loss(params: Params, batch: Batch) -> jax.Array:
     return jnp.mean(jnp.sum(jnp.exp(target) * (target - jax.nn.log_softmax(net)), axis=-1))
 
 
+def prior_kl(log_probs: jax.Array, log_prior: jax.Array) -> jax.Array:
+    """``KL(pi || p_DT)`` averaged over a minibatch: the behaviour-prior penalty of KL-PPO."""
+    return jnp.mean(jnp.sum(jnp.exp(log_probs) * (log_probs - log_prior), axis=-1))
+
+
 def ppo_loss(
     params: Params,
     batch: Batch,
     config: PPOConfig,
     distillation: float = 0.0,
+    prior_weight: jax.Array | float = 0.0,
 ) -> tuple[jax.Array, dict]:
     """Clipped surrogate + vf_coef * value MSE + ent_coef * (-entropy), as SB3 computes them,
-    plus ``distillation`` times :func:`distillation_loss` where it is not 0."""
+    plus ``distillation`` times :func:`distillation_loss` where it is not 0, and
+    ``prior_weight`` times :func:`prior_kl` where the batch has ``log_prior``."""
     logits = policy_logits(params, batch.obs, batch.guidance)
     log_probs = jax.nn.log_softmax(logits)
     log_prob = jnp.take_along_axis(log_probs, batch.action[:, None], axis=-1)[:, 0]
@@ -160,6 +170,8 @@ def ppo_loss(
     loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
     if distillation:
         loss = loss + distillation * distillation_loss(params, batch)
+    if batch.log_prior is not None:
+        loss = loss + prior_weight * prior_kl(log_probs, batch.log_prior)
     td_error = batch.returns - value
     return loss, {
         "loss": loss,
@@ -170,25 +182,31 @@ def ppo_loss(
 
 
 def rollout_batch(
-    rollout: Transition, params: Params, last_obs: jax.Array, config: PPOConfig
+    rollout: Transition,
+    params: Params,
+    last_obs: jax.Array,
+    config: PPOConfig,
+    gamma: jax.Array | float | None = None,
 ) -> Batch:
     """The whole rollout as one batch with its advantages and returns.
 
     The critic is evaluated here, on the whole rollout at once, rather than once per step of
     the collection loop: the weights do not change during a rollout. A truncated step's reward
     gets ``gamma * V(next_obs)`` added (SB3's bootstrap) when ``bootstrap_truncation`` is set.
+    ``gamma`` replaces ``config.gamma`` (HuRL's shorter horizon, which changes during training).
     """
+    gamma = config.gamma if gamma is None else gamma
     values = over_sequence(critic_value, params, rollout.obs)
     rewards = rollout.reward
     if config.bootstrap_truncation:
         final_values = over_sequence(critic_value, params, rollout.next_obs)
-        rewards = rewards + jnp.where(rollout.truncated, config.gamma * final_values, 0.0)
+        rewards = rewards + jnp.where(rollout.truncated, gamma * final_values, 0.0)
     advantages, returns = gae(
         rewards,
         values,
         rollout.done,
         critic_value(params, last_obs),
-        config.gamma,
+        gamma,
         config.gae_lambda,
     )
     return Batch(
@@ -212,10 +230,11 @@ def gradient_step(
     batch: Batch,
     config: PPOConfig,
     distillation: float = 0.0,
+    prior_weight: jax.Array | float = 0.0,
 ) -> tuple[LearnerState, dict]:
     """One optimiser step on one minibatch."""
     (_, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-        learner.params, batch, config, distillation
+        learner.params, batch, config, distillation, prior_weight
     )
     updates, opt_state = make_optimizer(config).update(grads, learner.opt_state, learner.params)
     return LearnerState(optax.apply_updates(learner.params, updates), opt_state), aux
@@ -280,6 +299,7 @@ def update(
     weights: jax.Array | None = None,
     consistent: bool = False,
     distillation: float = 0.0,
+    prior_weight: jax.Array | float = 0.0,
 ) -> LearnerState:
     """``n_epochs`` passes over the rollout, each in a fresh random order of minibatches.
 
@@ -287,6 +307,7 @@ def update(
     updates): the batch's guidance holds ``log p_DT``, and each minibatch is evaluated with its
     own guidance weight (:func:`guided_minibatch`; ``consistent`` recomputes the old log-probs
     at it). Without, the guidance stored with each transition is used as it is.
+    ``prior_weight`` weighs :func:`prior_kl` where the batch has ``log_prior`` (KL-PPO).
     """
     n_minibatches = config.n_steps // config.batch_size
     guided = weights is not None
@@ -303,7 +324,7 @@ def update(
             minibatch, weight = inputs if guided else (inputs, None)
             if guided:
                 minibatch = guided_minibatch(minibatch, weight, old_params)
-            learner, _ = gradient_step(learner, minibatch, config, distillation)
+            learner, _ = gradient_step(learner, minibatch, config, distillation, prior_weight)
             return learner, None
 
         xs = (minibatches, epoch_weights) if guided else minibatches

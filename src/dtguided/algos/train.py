@@ -152,15 +152,23 @@ def env_step(
         utilities = utility(state.belief, state.obs, env_params)
         health = _watch_utility(health, utilities, state)
     decision = method.decide(
-        state.learner.params, state.obs, utilities, state.env_steps, state.minibatches
+        state.learner.params,
+        state.obs,
+        utilities,
+        state.env_steps,
+        state.minibatches,
+        state.episode_length,
     )
     action = method.choose(act_key, decision, utilities)
     log_prob = jax.nn.log_softmax(decision.logits)[action]
 
     ts = env.step(step_key, state.env_state, action, env_params)
-    belief = state.belief
+    belief, next_utilities = state.belief, None
     if utility is not None:
         belief = utility.update(state.belief, state.obs, action, ts.obs, env_params)
+        if method.looks_ahead:
+            next_utilities = utility(belief, ts.obs, env_params)
+    extras = method.record(decision, utilities, next_utilities, ts.terminated)
     done = ts.terminated | ts.truncated
     episode_return = state.episode_return + ts.reward
     episode_length = state.episode_length + 1
@@ -179,7 +187,15 @@ def env_step(
         health=health,
     )
     transition = Transition(
-        state.obs, action, log_prob, ts.reward, done, ts.truncated, ts.obs, decision.guidance
+        state.obs,
+        action,
+        log_prob,
+        ts.reward,
+        done,
+        ts.truncated,
+        ts.obs,
+        decision.guidance,
+        extras,
     )
     return next_state, transition
 

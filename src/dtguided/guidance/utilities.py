@@ -37,12 +37,23 @@ class Utility:
 
     ``init(env_params)`` gives the belief at the start of a run; ``update(belief, obs, action,
     next_obs, env_params)`` revises it after every step (next_obs before any reset).
+
+    Two optional facts about the values, for the methods that read more into them than a
+    ranking: ``range``, the smallest and largest value the utility takes on the problem's
+    states (PBRS and HuRL scale it into a state value with it), and ``impossible``, which
+    actions a vector of values marks as impossible (action masking: a move into a known wall).
     """
 
     name: str
     fn: UtilityFn
     init: Callable[[Any], Belief] = _no_belief
     update: Callable[[Belief, jax.Array, jax.Array, jax.Array, Any], Belief] = _keep_belief
+    range: tuple[float, float] | None = None
+    impossible: Callable[[jax.Array], jax.Array] | None = None
+
+    def __post_init__(self) -> None:
+        if self.range is not None and not self.range[0] < self.range[1]:
+            raise ValueError(f"utility {self.name!r}: range must be (low, high), low < high")
 
     def __call__(self, belief: Belief, obs: jax.Array, env_params: Any) -> jax.Array:
         return self.fn(belief, obs, env_params)
@@ -53,9 +64,15 @@ class Utility:
         return self.update is not _keep_belief
 
 
-def stateless(fn: Callable[[jax.Array, Any], jax.Array], name: str | None = None) -> Utility:
+def stateless(
+    fn: Callable[[jax.Array, Any], jax.Array],
+    name: str | None = None,
+    range: tuple[float, float] | None = None,
+    impossible: Callable[[jax.Array], jax.Array] | None = None,
+) -> Utility:
     """A utility from ``fn(obs, env_params) -> [num_actions]`` that needs no belief."""
-    return Utility(name or getattr(fn, "__name__", "utility"), lambda b, o, p: fn(o, p))
+    name = name or getattr(fn, "__name__", "utility")
+    return Utility(name, lambda b, o, p: fn(o, p), range=range, impossible=impossible)
 
 
 def check_utility(utility: Utility, obs: jax.Array, env_params: Any, num_actions: int) -> None:

@@ -22,6 +22,6 @@ def _pump_energy(obs: jax.Array, env_params) -> jax.Array:
     return signed_preference(jnp.tanh(obs[5]))
 
 
-acrobot_utility = stateless(_pump_energy, "acrobot-pump-energy")
+acrobot_utility = stateless(_pump_energy, "acrobot-pump-energy", range=(-1.0, 1.0))
 
 register_problem(GymnaxProblem("acrobot", "Acrobot-v1", acrobot_utility, (-500.0, 0.0), "Acrobot"))

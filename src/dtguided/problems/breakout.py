@@ -29,7 +29,7 @@ def _under_the_ball(obs: jax.Array, env_params) -> jax.Array:
     return toward(paddle, ball, PADDLE_MOVES, SIDE)
 
 
-breakout_utility = stateless(_under_the_ball, "breakout-under-the-ball")
+breakout_utility = stateless(_under_the_ball, "breakout-under-the-ball", range=(1.0 - SIDE, 0.0))
 
 #: The best return is not bounded by the board (cleared rows come back); 100 bricks in the
 #: 1,000 steps is beyond what the agents reach (normalised scores only).

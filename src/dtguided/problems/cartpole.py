@@ -41,7 +41,8 @@ def _cartpole(obs: jax.Array, env_params: CartPoleParams) -> jax.Array:
 
 
 #: Paper Eq. 1: push towards the side the pole leans to, in proportion to the angle.
-cartpole_utility = stateless(_cartpole, "cartpole")
+#: Its range: the failure threshold either side.
+cartpole_utility = stateless(_cartpole, "cartpole", range=(-1.0, 1.0))
 
 
 def network_utility(params: Params, name: str = "ppo-expert") -> Utility:

@@ -26,6 +26,6 @@ def _toward_the_ball(obs: jax.Array, env_params) -> jax.Array:
     return toward(paddle, ball, PADDLE_MOVES, COLUMNS)
 
 
-catch_utility = stateless(_toward_the_ball, "catch-toward-the-ball")
+catch_utility = stateless(_toward_the_ball, "catch-toward-the-ball", range=(1.0 - COLUMNS, 0.0))
 
 register_problem(GymnaxProblem("catch", "Catch-bsuite", catch_utility, (-1.0, 1.0), "Catch"))

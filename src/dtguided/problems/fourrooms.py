@@ -37,7 +37,10 @@ def _toward_the_goal(obs: jax.Array, env_params) -> jax.Array:
     return -(distance + BUMP_PENALTY * bumps).astype(jnp.float32)
 
 
-fourrooms_utility = stateless(_toward_the_goal, "fourrooms-toward-the-goal")
+#: Its range: the farthest open cells of the 11 x 11 interior are 20 moves apart.
+fourrooms_utility = stateless(
+    _toward_the_goal, "fourrooms-toward-the-goal", range=(-20.0 - BUMP_PENALTY, 0.0)
+)
 
 register_problem(
     GymnaxProblem("fourrooms", "FourRooms-misc", fourrooms_utility, (0.0, 1.0), "Four rooms")

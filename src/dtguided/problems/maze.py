@@ -48,6 +48,15 @@ def _look_up(belief: jax.Array, obs: jax.Array, params: MazeParams) -> jax.Array
     return belief[pos[1], pos[0]]
 
 
+def _into_a_wall(utilities: jax.Array) -> jax.Array:
+    """Paper Eq. 3 gives a blocked move 0 and an open one more: 0 marks the impossible."""
+    return utilities == 0
+
+
+#: What the paper's utilities declare: 0 for a wall up to the exit's value, walls impossible.
+_FACTS = {"range": (0.0, EXIT_UTILITY), "impossible": _into_a_wall}
+
+
 def maze_utility(
     distance: Literal["euclidean", "manhattan"] = "euclidean",
     offset: float = 0.0,
@@ -85,7 +94,7 @@ def maze_utility(
                 params, lambda pos: values(pos, params.openings[pos[1], pos[0]], params.size)
             )
 
-        return Utility(f"maze-{distance}", _look_up, init=table)
+        return Utility(f"maze-{distance}", _look_up, init=table, **_FACTS)
 
     def learned(belief: jax.Array, obs: jax.Array, params: MazeParams) -> jax.Array:
         pos = obs.astype(jnp.int32)
@@ -106,7 +115,7 @@ def maze_utility(
         bumped = jnp.all(next_obs == obs) & in_grid(pos, params.size)[action]
         return belief.at[pos[1], pos[0], action].set(belief[pos[1], pos[0], action] | bumped)
 
-    return Utility(f"maze-{distance}-learned-walls", learned, init, update)
+    return Utility(f"maze-{distance}-learned-walls", learned, init, update, **_FACTS)
 
 
 def exit_distances(params: MazeParams) -> jax.Array:

@@ -24,7 +24,9 @@ def _push_with_velocity(obs: jax.Array, env_params) -> jax.Array:
     return signed_preference(jnp.tanh(obs[1] / VELOCITY_SCALE))
 
 
-mountaincar_utility = stateless(_push_with_velocity, "mountaincar-push-with-velocity")
+mountaincar_utility = stateless(
+    _push_with_velocity, "mountaincar-push-with-velocity", range=(-1.0, 1.0)
+)
 
 register_problem(
     GymnaxProblem(

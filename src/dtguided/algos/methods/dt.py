@@ -50,8 +50,8 @@ class DT(Method):
                 f"unknown DT action rule {self.dt_action!r}; expected sample or argmax"
             )
 
-    def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
-        del params, obs, env_steps, minibatches
+    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
+        del params, obs, env_steps, minibatches, episode_step
         log_prior = self.prior.log_prob(utilities)
         zeros = jnp.zeros(utilities.shape[-1], jnp.float32)
         return Decision(dt_logits(utilities, log_prior, self.dt_action), zeros, jnp.float32(1.0))

@@ -73,7 +73,7 @@ class DTGuidedPPO(Method):
                 "expected collected or fused"
             )
 
-    def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
+    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
         weight = self.schedule.weight(env_steps, minibatches)
         log_prior = self.prior.log_prob(utilities)
         guidance = guidance_term(weight, log_prior)

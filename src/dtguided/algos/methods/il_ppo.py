@@ -12,10 +12,11 @@ import numpy as np
 
 from dtguided.algos.imitation import (
     DEMO_EPISODES,
-    Expert,
+    Act,
     agreement,
     behaviour_clone,
     demonstrate,
+    greedy,
 )
 from dtguided.algos.method import Runs, Source, WarmStart, register_method
 from dtguided.algos.methods.ppo import PPO
@@ -40,26 +41,28 @@ class ExpertActs(PPO):
         return jnp.argmax(utilities)
 
 
-def clone(runs: Runs, expert: Expert, config) -> tuple:
-    """Each run demonstrates its expert and clones it: (learners, agreement, demo steps)."""
+def clone(
+    runs: Runs, demonstrator: Utility, config, episodes: int, steps: int, act: Act = greedy
+) -> tuple:
+    """Each run watches ``demonstrator`` act by ``act`` for ``episodes`` episodes (in a buffer
+    of ``steps``) and clones it: (learners, agreement, demonstrated steps)."""
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), _DEMO_STREAM) for s in runs.seeds])
     learners = init_learners(runs.seeds, runs.env, config)
     stacked_params = stack_runs(runs.env_params)
-    steps = DEMO_EPISODES * expert.episode_steps
 
     @jax.jit
     def prepare(keys, beliefs, stacked_params, learners):
         def one(key, belief, env_params, learner):
             demo_key, clone_key = jax.random.split(key)
             demos = demonstrate(
-                demo_key, belief, env_params, runs.env, expert.utility, DEMO_EPISODES, steps
+                demo_key, belief, env_params, runs.env, demonstrator, episodes, steps, act
             )
             learner = behaviour_clone(learner, demos, clone_key, config)
             return learner, agreement(learner.params, demos), jnp.sum(demos.mask)
 
         return jax.vmap(one)(keys, beliefs, stacked_params, learners)
 
-    beliefs = jax.jit(jax.vmap(expert.utility.init))(stacked_params)
+    beliefs = jax.jit(jax.vmap(demonstrator.init))(stacked_params)
     learners, agree, demo_steps = prepare(keys, beliefs, stacked_params, learners)
     return jax.block_until_ready(learners), np.asarray(agree), np.asarray(demo_steps)
 
@@ -101,7 +104,8 @@ class ILPPO(PPO):
             acting = ExpertActs(self.ppo, utility=expert.utility)
             warm = train_from(Runs(runs.env, acting, runs.seeds, runs.env_params, DEMO_EPISODES))
             return WarmStart(warm.learners, warm.env_steps, time.perf_counter() - start)
-        learners, agree, demo_steps = clone(runs, expert, self.ppo)
+        steps = DEMO_EPISODES * expert.episode_steps
+        learners, agree, demo_steps = clone(runs, expert.utility, self.ppo, DEMO_EPISODES, steps)
         notes = {"agreement": agree}
         return WarmStart(learners, demo_steps, time.perf_counter() - start, notes)
 

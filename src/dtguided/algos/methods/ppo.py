@@ -31,8 +31,8 @@ class PPO(Method):
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
-    def decide(self, params, obs, utilities, env_steps, minibatches) -> Decision:
-        del utilities, env_steps, minibatches
+    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
+        del utilities, env_steps, minibatches, episode_step
         return network_decision(params, obs)
 
     @classmethod

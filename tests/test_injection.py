@@ -1,0 +1,178 @@
+"""The injection methods' cores against hand-computed cases, PBRS's policy invariance by value
+iteration on a small maze, and every method training end to end."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtguided.algos import configure, train
+from dtguided.algos.methods.hurl_ppo import mixing, reshaped_reward
+from dtguided.algos.methods.jsrl_ppo import guide_steps
+from dtguided.algos.methods.mask_ppo import MASKED_LOGIT, mask_term
+from dtguided.algos.methods.pbrs_ppo import shaped_reward
+from dtguided.algos.networks import init_actor_critic
+from dtguided.algos.ppo import prior_kl
+from dtguided.algos.train import init_runs, iteration, stack_runs
+from dtguided.envs.maze import MOVES, Maze, generate_maze
+from dtguided.guidance.heuristic import state_value, value_scale
+from dtguided.guidance.schedules import constant
+from dtguided.guidance.utilities import stateless
+from dtguided.problems import get_problem
+from dtguided.problems.cartpole import cartpole_utility
+from dtguided.problems.maze import EXIT_UTILITY, maze_utility
+
+INJECTION = ("pbrs-ppo", "hurl-ppo", "jsrl-ppo", "kl-ppo", "mask-ppo", "bc-dt-ppo")
+
+
+def test_the_state_value_is_the_scaled_soft_maximum():
+    u = jnp.array([0.2, -0.4])
+    expected = 50.0 * 0.5 * math.log(math.exp(0.4) + math.exp(-0.8))
+    assert value_scale(cartpole_utility, (0.0, 100.0)) == 50.0
+    np.testing.assert_allclose(state_value(u, 0.5, 50.0), expected, rtol=1e-6)
+    with pytest.raises(ValueError, match="declares no range"):
+        value_scale(stateless(lambda o, p: o, "bare"), (0.0, 1.0))
+
+
+def test_the_shaped_reward_of_a_two_step_episode():
+    # Potentials 2 -> 5 -> terminal (0), rewards 1 then 3, gamma 0.9.
+    method = configure("pbrs-ppo", get_problem("cartpole"))
+    phi, next_phi = method.values(jnp.array([-0.04, 0.04]), jnp.array([-0.1, 0.1]), jnp.bool_(True))
+    assert float(next_phi) == 0.0 and float(phi) > 0
+    shaped = shaped_reward(jnp.array([1.0, 3.0]), jnp.array([2.0, 5.0]), jnp.array([5.0, 0.0]), 0.9)
+    np.testing.assert_allclose(shaped, [1.0 + 0.9 * 5 - 2, 3.0 + 0.0 - 5], rtol=1e-6)
+    # The discounted shaped return is the original's minus Phi(start): the telescoping sum.
+    assert float(shaped[0] + 0.9 * shaped[1]) == pytest.approx(1.0 + 0.9 * 3.0 - 2.0)
+
+
+def test_hurl_lambda_follows_the_tanh_schedule_and_reshapes_reward_and_discount():
+    assert float(mixing(0, 0.95, 1000)) == pytest.approx(0.95)
+    assert float(mixing(1000, 0.95, 1000)) == pytest.approx(1.0)
+    assert float(mixing(5000, 0.95, 1000)) == pytest.approx(1.0)
+    half = math.tanh(0.5 * math.atanh(0.99)) / 0.99
+    assert float(mixing(500, 0.95, 1000)) == pytest.approx(0.95 + 0.05 * half, rel=1e-6)
+    # r + (1 - lambda) gamma h(s'): lambda 0.9, gamma 0.99, h(s') = 10 -> 1 + 0.1 * 0.99 * 10.
+    assert float(reshaped_reward(1.0, 10.0, 0.9, 0.99)) == pytest.approx(1.99)
+
+
+def test_jsrl_hands_over_at_ceil_w_times_the_horizon():
+    assert [int(guide_steps(jnp.float32(w), 100)) for w in (1.0, 0.5, 0.011, 0.0)] == [
+        100,
+        50,
+        2,
+        0,
+    ]
+    method = configure("jsrl-ppo", get_problem("cartpole"))
+    params = init_actor_critic(0, 4, 2)
+    obs, u = jnp.array([0.0, 0.0, 0.05, 0.0]), jnp.array([-1.0, 1.0])
+    # After 5,000 of the schedule's 10,000 steps w = 0.5: the guide takes steps 0..49.
+    for episode_step, guide in ((0, True), (49, True), (50, False)):
+        decision = method.decide(params, obs, u, jnp.int32(5000), 0, jnp.int32(episode_step))
+        assert bool(decision.extras) is guide
+        expected = method.prior.log_prob(u) if guide else decision.logits
+        np.testing.assert_allclose(decision.logits, expected, rtol=1e-6)
+
+
+def test_an_update_on_guide_steps_only_leaves_the_network_unchanged():
+    problem = get_problem("cartpole")
+    # w held at 1: the guide acts the first 100 steps of every (100-step-capped) episode.
+    method = replace(configure("jsrl-ppo", problem), schedule=constant(1.0))
+    runs = problem.runs(method, (0,), 1)
+    one = jax.tree.map(lambda x: x[0], init_runs(runs, stack_runs(runs.env_params)))
+    after = jax.jit(lambda s: iteration(s, runs.env_params[0], runs.env, method))(one)
+    for before, now in zip(
+        jax.tree.leaves(one.learner.params), jax.tree.leaves(after.learner.params), strict=True
+    ):
+        np.testing.assert_array_equal(before, now)
+
+
+def test_the_kl_term_against_numpy():
+    logits = np.array([[0.3, -0.2, 1.0], [0.0, 0.0, 0.0]])
+    prior = np.array([[0.5, 0.25, 0.25], [0.1, 0.1, 0.8]])
+    pi = np.exp(logits) / np.exp(logits).sum(1, keepdims=True)
+    expected = np.mean(np.sum(pi * (np.log(pi) - np.log(prior)), axis=1))
+    log_pi = jax.nn.log_softmax(jnp.asarray(logits, jnp.float32))
+    assert float(prior_kl(log_pi, jnp.log(jnp.asarray(prior, jnp.float32)))) == pytest.approx(
+        expected, rel=1e-5
+    )
+
+
+def test_a_masked_logit():
+    u = jnp.array([0.0, 0.5, 0.0, EXIT_UTILITY])
+    np.testing.assert_array_equal(
+        mask_term(maze_utility().impossible(u)), [MASKED_LOGIT, 0.0, MASKED_LOGIT, 0.0]
+    )
+    # Nothing is masked where every action would be.
+    np.testing.assert_array_equal(mask_term(jnp.array([True, True])), [0.0, 0.0])
+    logits = jax.nn.log_softmax(jnp.array([5.0, 0.0, 2.0, 0.0]) + mask_term(u == 0))
+    probs = jnp.exp(logits)
+    assert float(probs[0]) == 0.0 and float(probs[2]) == 0.0
+    entropy = -float(jnp.sum(probs * logits))  # over the valid actions only
+    assert entropy == pytest.approx(math.log(2), rel=1e-6)
+
+
+def _maze_mdp(openings: np.ndarray):
+    """A maze as a deterministic MDP: next cell, reward and terminal flag per (cell, action)."""
+    size = openings.shape[0]
+    n = size * size
+    next_cell = np.zeros((n, 4), dtype=int)
+    for y in range(size):
+        for x in range(size):
+            for a, (dx, dy) in enumerate(MOVES):
+                nx, ny = (x + dx, y + dy) if openings[y, x, a] else (x, y)
+                next_cell[y * size + x, a] = ny * size + nx
+    exit_cell = n - 1
+    terminal = next_cell == exit_cell
+    reward = np.where(terminal, 1.0, -0.1 / n)
+    return next_cell, reward, terminal
+
+
+def _optimal_actions(next_cell, reward, terminal, gamma=0.99):
+    q = np.zeros(next_cell.shape)
+    for _ in range(2000):
+        v = q.max(1)
+        q = reward + gamma * np.where(terminal, 0.0, v[next_cell])
+    return [set(np.flatnonzero(np.isclose(row, row.max(), atol=1e-9))) for row in q]
+
+
+def test_pbrs_leaves_the_optimal_policy_of_a_small_maze_unchanged():
+    size = 5
+    params = Maze(8).params(size, 3)
+    next_cell, reward, terminal = _maze_mdp(generate_maze(size, 3))
+    method = configure("pbrs-ppo", get_problem("maze"))
+    table = method.utility.init(params)
+    cells = [(c % size, c // size) for c in range(size * size)]
+    u = jnp.stack([method.utility(table, jnp.array(xy, jnp.float32), params) for xy in cells])
+    phi, _ = jax.vmap(method.values, (0, 0, None))(u, u, jnp.bool_(False))
+    phi = np.asarray(phi, dtype=np.float64)
+    shaped = reward + 0.99 * np.where(terminal, 0.0, phi[next_cell]) - phi[:, None]
+    assert not np.allclose(shaped, reward)  # the shaping is not trivial
+    plain = _optimal_actions(next_cell, reward, terminal)
+    with_shaping = _optimal_actions(next_cell, shaped, terminal)
+    assert with_shaping[:-1] == plain[:-1]  # every cell but the exit
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", INJECTION)
+def test_every_method_trains_on_cart_pole_and_a_maze(name):
+    for problem_name, variant in (("cartpole", None), ("maze", 3)):
+        problem = get_problem(problem_name)
+        try:
+            method = configure(name, problem)
+        except ValueError as error:
+            assert name == "mask-ppo" and problem_name == "cartpole", error
+            continue
+        result = train(problem.runs(method, (0, 1), 3, (variant,)))
+        assert result.returns.shape == (2, 3) and np.all(np.isfinite(result.returns))
+
+
+def test_masking_is_refused_where_the_utility_marks_nothing_impossible():
+    from dtguided.algos.method import get_method
+
+    with pytest.raises(ValueError, match="mask-ppo needs a utility that marks impossible"):
+        get_method("mask-ppo").check(get_problem("cartpole"), None)
