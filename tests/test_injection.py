@@ -176,3 +176,23 @@ def test_masking_is_refused_where_the_utility_marks_nothing_impossible():
 
     with pytest.raises(ValueError, match="mask-ppo needs a utility that marks impossible"):
         get_method("mask-ppo").check(get_problem("cartpole"), None)
+
+
+def test_the_injection_study_runs_each_method_where_its_utility_allows():
+    from dtguided.experiments.grid import INJECTION_METHODS, scale_spec
+
+    spec = scale_spec("quick", study="injection")
+    assert spec.problems == {
+        "cartpole": (None,),
+        "maze": (3, 5, 16),
+        "doorkey": (5,),
+        "catch": (None,),
+    }
+    assert spec.episodes_of("catch", None) == 1000 and spec.episodes_of("maze", 3) == 100
+    on = {
+        name: set(spec.methods_on(get_problem(name), v)) for name, (v, *_) in spec.problems.items()
+    }
+    assert on["maze"] == set(INJECTION_METHODS)
+    assert on["cartpole"] == on["catch"] == set(INJECTION_METHODS) - {"mask-ppo"}
+    # DoorKey's utility declares no range (it grows with the board): no state value from it.
+    assert on["doorkey"] == set(INJECTION_METHODS) - {"mask-ppo", "pbrs-ppo", "hurl-ppo"}

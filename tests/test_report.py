@@ -75,3 +75,33 @@ def test_the_papers_claims_are_judged_on_the_papers_cells_only(tmp_path):
     assert beyond.tables[0].rows[0][2].startswith("+106% [")
     assert not any(text.startswith("initial phase") for text in beyond.text)
     assert any("not tested" in text for text in beyond.text)
+
+
+def test_the_phases_table_and_the_optimality_gap_on_known_returns(tmp_path):
+    # Runs of 120 episodes: 0 for the first 60, then 1 (PPO), and 0.5 throughout (KL PPO).
+    ppo = np.concatenate([np.zeros((10, 60)), np.ones((10, 60))], axis=1) - 1.0
+    with Store(tmp_path) as store:
+        store.write_cell(_cell("ppo", ppo))
+        store.write_cell(_cell("kl-ppo", np.full((10, 120), -0.5)))
+        store.write_cell(_cell("dt-ppo", np.zeros((10, 120))))
+    with Store(tmp_path, read_only=True) as store:
+        sections = build(store, tmp_path)
+    maze = next(s for s in sections if s.title.startswith("Maze"))
+    phases = next(t for t in maze.tables if t.caption.startswith("Early and final"))
+    kl = next(r for r in phases.rows if r[1] == "KL PPO")
+    # first 50: -0.5 vs -1 (+0.5); first 100: -0.5 vs -0.6 (+0.1); last 50: -0.5 vs 0 (-0.5).
+    assert [c.split(" [")[0] for c in kl[2:]] == [
+        "-0.50",
+        "0.50",
+        "-0.50",
+        "0.10",
+        "-0.50",
+        "-0.50",
+    ]
+    ppo_row = next(r for r in phases.rows if r[1] == "PPO")
+    assert ppo_row[3] == ppo_row[5] == ppo_row[7] == "-"
+    rliable = next(s for s in sections if s.title.startswith("Aggregate"))
+    gaps = {r[0]: r[2] for r in rliable.tables[0].rows}
+    # Normalised to [0, 1] over the return range [-1, 1]: KL PPO's runs score 0.25, gap 0.75.
+    assert gaps["KL PPO"].startswith("0.750 [0.750, 0.750]")
+    assert gaps["DT-guided PPO"].startswith("0.500 [")

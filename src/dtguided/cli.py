@@ -225,11 +225,13 @@ def _add_reproduce(commands) -> None:
     )
     reproduce.add_argument(
         "--study",
-        choices=("paper", "beyond"),
+        choices=("paper", "beyond", "injection"),
         default="paper",
         help="paper (default): the paper's grid; beyond: DT, PPO and DT-guided PPO on DoorKey, "
         "16x16 and 32x32 mazes and the Gymnax problems (needs dtguided[gymnax]), each with its "
-        "own episodes (docs/beyond.md)",
+        "own episodes (docs/beyond.md); injection: every way of injecting the utility (PBRS, "
+        "HuRL, JSRL, KL, masking, cloning the DT agent, DT guidance) on the paper's problems "
+        "and the beyond study's (docs/injection-study.md)",
     )
     reproduce.add_argument(
         "--preset",

@@ -151,3 +151,25 @@ def time_per_step(cell_table: pd.DataFrame, folder: Path, problem: str, preset: 
     ax.set_title(f"{problem_label(problem)} ({preset}): running time per step")
     ax.legend(fontsize=8, ncol=3)
     return _save(fig, folder, f"time-per-step-{problem}-{preset}")
+
+
+def performance_profiles(
+    profiles: dict[str, np.ndarray],
+    bands: dict[str, np.ndarray],
+    taus: np.ndarray,
+    folder: Path,
+    preset: str,
+) -> list[Path]:
+    """rliable's performance profiles (share of runs with a normalised score above tau), one
+    line per method with its 95% band, in the methods' registered colours and order."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in sorted(profiles, key=method_order):
+        colour = method_colour(method)
+        ax.plot(taus, profiles[method], color=colour, label=method_label(method), lw=1.4)
+        low, high = bands[method]
+        ax.fill_between(taus, low, high, color=colour, alpha=0.2, lw=0)
+    ax.set_xlabel("Normalised score tau")
+    ax.set_ylabel("Fraction of runs with score > tau")
+    ax.set_title("Performance profiles, all problems")
+    ax.legend(fontsize=7, frameon=False)
+    return _save(fig, folder, f"profiles-{preset}")

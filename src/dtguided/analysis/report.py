@@ -181,6 +181,53 @@ def _curve_table(cells: list[Cell], problem: str) -> Table | None:
     return Table(header, rows, caption)
 
 
+#: The early and final windows of the phases table: (label, first episode, end), negative
+#: from the end of the run.
+PHASES = (("first 50", 0, 50), ("first 100", 0, 100), ("last 50", -50, None))
+
+
+def _window(returns: np.ndarray, start: int, end: int | None) -> np.ndarray:
+    """Each run's mean return over ``returns[:, start:end]`` (the whole run if shorter)."""
+    episodes = returns.shape[1]
+    if episodes < abs(start) or (end is not None and episodes < end):
+        start, end = (-min(episodes, -start), None) if start < 0 else (0, min(episodes, end))
+    return returns[:, start:end].mean(axis=1)
+
+
+def _phases_table(cells: list[Cell], problem: str, preset: str) -> Table | None:
+    """Early and final returns of every method with the paired difference from PPO's."""
+    methods = _methods(cells)
+    if len(methods) < 3:
+        return None
+    baseline = paper_values.BASELINE
+    rows = []
+    for variant in variants_of(cells):
+        base = find(cells, problem, baseline, preset, variant)
+        for method in methods:
+            cell = find(cells, problem, method, preset, variant)
+            if cell is None:
+                continue
+            row = [_row_label(problem, variant), method_label(method)]
+            for _, start, end in PHASES:
+                ours = _window(cell.returns, start, end)
+                row.append(_fmt(bootstrap_mean(ours)))
+                paired = base is not None and method != baseline
+                if paired and np.array_equal(base.seeds, cell.seeds):
+                    row.append(_fmt(bootstrap_mean(ours - _window(base.returns, start, end))))
+                else:
+                    row.append("-")
+            rows.append(row)
+    header = [_row_header(cells, problem), "method"]
+    for label, _, _ in PHASES:
+        header += [label, f"- {method_label(baseline)}"]
+    caption = (
+        "Early and final returns: each run's mean return over its first 50 and 100 and its "
+        f"last 50 episodes (all of a shorter run), mean over seeds [95% CI], and the "
+        f"difference from {method_label(baseline)}'s, paired by seed [95% CI]."
+    )
+    return Table(header, rows, caption)
+
+
 def _problem_figures(cells, cell_table, problem: str, preset: str, folder: Path) -> list[Path]:
     paths = figures.learning_curves(cells, folder, problem, preset)
     paths += figures.mean_by_variant(cells, folder, problem, preset)
@@ -221,6 +268,9 @@ def _problem_section(cells, cell_table, problem: str, preset: str, folder: Path)
     curve = _curve_table(cells, problem)
     if curve is not None:
         section.tables.append(curve)
+    phases = _phases_table(cells, problem, preset)
+    if phases is not None:
+        section.tables.append(phases)
     section.tables.append(_dip_table(cells, problem, preset))
     section.figures += _problem_figures(cells, cell_table, problem, preset, folder)
     return section
@@ -382,15 +432,23 @@ def _scores(cells: list[Cell]) -> dict[str, np.ndarray]:
     return scores
 
 
+def _iqm_and_gap(scores: np.ndarray) -> np.ndarray:
+    """rliable's IQM and optimality gap (the mean shortfall below a normalised score of 1)."""
+    return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_optimality_gap(scores)])
+
+
 def _rliable_tables(cells: list[Cell], label: str) -> list[Table]:
     """IQM per method, and P(TREATMENT > X) for every other method, over the tasks of
     ``cells`` (one problem's, or all problems')."""
     scores = _scores(cells)
     if not scores:
         return []
-    point, interval = _estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]))
-    rows = [[method_label(m), _interval(point[m], interval[m])] for m in scores]
-    tables = [Table([f"{label}: method", "IQM [95% CI]"], rows)]
+    point, interval = _estimates(scores, _iqm_and_gap)
+    rows = [
+        [method_label(m), *(_interval(point[m][i], interval[m][:, i]) for i in range(2))]
+        for m in scores
+    ]
+    tables = [Table([f"{label}: method", "IQM [95% CI]", "optimality gap [95% CI]"], rows)]
     treatment = paper_values.TREATMENT
     if treatment not in scores or len(scores) < 2:
         return tables
@@ -401,7 +459,27 @@ def _rliable_tables(cells: list[Cell], label: str) -> list[Table]:
     return [*tables, Table(header, rows)]
 
 
-def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
+#: Normalised scores at which the performance profiles are read (rliable's tau).
+PROFILE_TAUS = np.linspace(0.0, 1.0, 41)
+
+
+def _profile_figure(cells: list[Cell], folder: Path, preset: str) -> list[Path]:
+    """rliable's performance profiles over every task of ``cells``: the share of runs whose
+    normalised score exceeds tau, for each method, with 95% bootstrap bands."""
+    scores = _scores(cells)
+    if len(scores) < 2:
+        return []
+    state = np.random.get_state()
+    np.random.seed(0)  # rliable's bootstrap draws from the global generator (see _estimates)
+    try:
+        profiles, bands = rly.create_performance_profile(scores, PROFILE_TAUS, reps=RLIABLE_REPS)
+    finally:
+        np.random.set_state(state)
+    paths = figures.performance_profiles(profiles, bands, PROFILE_TAUS, folder, preset)
+    return [p for p in paths if p.suffix == ".png"]
+
+
+def _rliable_section(cells: list[Cell], preset: str, folder: Path) -> Section | None:
     cells = [c for c in cells if c.preset == preset]
     if not cells:
         return None
@@ -426,6 +504,12 @@ def _rliable_section(cells: list[Cell], preset: str) -> Section | None:
             "of them with the same number of runs."
         )
         section.tables += _rliable_tables(loaded, "All problems")
+        section.figures += _profile_figure(loaded, folder, preset)
+        if section.figures:
+            section.text.append(
+                "Figure: performance profiles over all problems' tasks (the share of runs "
+                "whose score exceeds tau, 95% bands)."
+            )
     return section
 
 
@@ -480,7 +564,17 @@ def _cost_section(cell_table: pd.DataFrame) -> Section:
         "is the paper's definition: a cell's time divided by one run's env steps (the seeds of "
         "a chunk run in parallel)."
     )
-    return Section("Cost", [text], [Table(COST_HEADER, rows)])
+    by_method = cell_table.groupby("method")[["wall_seconds", "pretrain_seconds"]].sum()
+    method_rows = [
+        [method_label(m), f"{row.wall_seconds:.0f}", f"{row.pretrain_seconds:.0f}"]
+        for m, row in sorted(by_method.iterrows(), key=lambda item: method_order(item[0]))
+    ]
+    per_method = Table(
+        ["method", "worker s", "of which pretraining s"],
+        method_rows,
+        "Worker time per method, summed over its cells.",
+    )
+    return Section("Cost", [text], [per_method, Table(COST_HEADER, rows)])
 
 
 def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[str]) -> Section:
@@ -517,7 +611,7 @@ def build(store: Store, folder: Path) -> list[Section]:
     for preset in presets:
         problems = _problems([c for c in cells if c.preset == preset])
         sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
-        extra = (_claims_section(cells, preset), _rliable_section(cells, preset))
+        extra = (_claims_section(cells, preset), _rliable_section(cells, preset, folder))
         sections += [s for s in extra if s is not None]
     sections.append(_cost_section(cell_table))
     return sections

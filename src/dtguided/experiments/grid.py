@@ -251,7 +251,7 @@ def parse_variants(text: str) -> tuple[int, ...]:
     return tuple(int(t) for t in text.split(",") if t)
 
 
-STUDIES = ("paper", "beyond")
+STUDIES = ("paper", "beyond", "injection")
 #: The ``beyond`` study's cells and their episodes per run: about 100,000 environment steps for
 #: a run whose episodes all hit the step cap (catch's episodes last 9 steps, whatever the
 #: policy), so that PPO gets the same order of experience on every problem
@@ -269,6 +269,19 @@ BEYOND_EPISODES: dict[tuple[str, int | None], int] = {
     ("breakout", None): 100,
 }
 BEYOND_METHODS = ("dt", "ppo", "dt-ppo")
+#: The ``injection`` study's methods: the references and every way to inject the utility
+#: (``docs/injection-study.md``); each runs where its ``check`` accepts the problem.
+INJECTION_METHODS = (
+    "dt",
+    "ppo",
+    "dt-ppo",
+    "pbrs-ppo",
+    "hurl-ppo",
+    "jsrl-ppo",
+    "kl-ppo",
+    "mask-ppo",
+    "bc-dt-ppo",
+)
 #: The quick ``beyond`` study: these cells, a tenth of the episodes.
 BEYOND_QUICK = (("doorkey", 5), ("maze", 16), ("catch", None))
 
@@ -299,7 +312,9 @@ def scale_spec(
 
     ``study="beyond"``: DT, PPO and DT-guided PPO on the problems beyond the paper's, each
     cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale; a cell
-    outside that table gets the scale's, and ``episodes`` overrides them all)."""
+    outside that table gets the scale's, and ``episodes`` overrides them all).
+    ``study="injection"``: :data:`INJECTION_METHODS` on the paper's problems (the scale's
+    variants and episodes) and the ``beyond`` study's cells (theirs)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
@@ -314,6 +329,17 @@ def scale_spec(
                 for name in problems
             }
         methods = methods or BEYOND_METHODS
+    elif study == "injection":
+        chosen = default_problems(PAPER_PROBLEMS, scale)
+        beyond, cell_episodes = _beyond(quick)
+        for name, extra in beyond.items():
+            chosen[name] = tuple(dict.fromkeys((*chosen.get(name, ()), *extra)))
+        if problems:
+            chosen = {
+                name: chosen.get(name) or _variants_of(get_problem(name), scale)
+                for name in problems
+            }
+        methods = methods or INJECTION_METHODS
     else:
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     for name, given in (variants or {}).items():
