@@ -196,3 +196,21 @@ def test_the_injection_study_runs_each_method_where_its_utility_allows():
     assert on["cartpole"] == on["catch"] == set(INJECTION_METHODS) - {"mask-ppo"}
     # DoorKey's utility declares no range (it grows with the board): no state value from it.
     assert on["doorkey"] == set(INJECTION_METHODS) - {"mask-ppo", "pbrs-ppo", "hurl-ppo"}
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--env", "cartpole", "--agent", "mask-ppo"], "marks impossible actions"),
+        (["--env", "doorkey", "--agent", "pbrs-ppo"], "declares no range"),
+        (["--env", "maze", "--agent", "hurl-ppo", "--utility", "maze-shortest-path"], "no range"),
+    ],
+)
+def test_train_refuses_a_utility_the_method_cannot_use(tmp_path, capsys, argv, message):
+    from dtguided import cli
+
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train", *argv, "--seeds", "1", "--episodes", "1", "--out", str(out)])
+    assert exit_info.value.code == 2 and not out.exists()
+    assert message in capsys.readouterr().err
