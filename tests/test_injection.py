@@ -16,11 +16,12 @@ from dtguided.algos.methods.hurl_ppo import mixing, reshaped_reward
 from dtguided.algos.methods.jsrl_ppo import guide_steps
 from dtguided.algos.methods.mask_ppo import MASKED_LOGIT, mask_term
 from dtguided.algos.methods.pbrs_ppo import shaped_reward
-from dtguided.algos.networks import init_actor_critic
+from dtguided.algos.networks import actor_logits, init_actor_critic
 from dtguided.algos.ppo import prior_kl
-from dtguided.algos.train import init_runs, iteration, stack_runs
+from dtguided.algos.train import env_step, init_runs, iteration, stack_runs
 from dtguided.envs.maze import MOVES, Maze, generate_maze
 from dtguided.guidance.heuristic import state_value, value_scale
+from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import constant
 from dtguided.guidance.utilities import stateless
 from dtguided.problems import get_problem
@@ -30,11 +31,15 @@ from dtguided.problems.maze import EXIT_UTILITY, maze_utility
 INJECTION = ("pbrs-ppo", "hurl-ppo", "jsrl-ppo", "kl-ppo", "mask-ppo", "bc-dt-ppo")
 
 
-def test_the_state_value_is_the_scaled_soft_maximum():
+def test_the_state_value_is_the_expected_utility_mapped_onto_the_return_range():
     u = jnp.array([0.2, -0.4])
-    expected = 50.0 * 0.5 * math.log(math.exp(0.4) + math.exp(-0.8))
+    p = np.exp([0.4, -0.8]) / np.exp([0.4, -0.8]).sum()  # softmax(U / 0.5)
+    expected = 0.0 + (p @ [0.2, -0.4] + 1.0) * 50.0  # cart pole: U in (-1, 1), R in (0, 100)
     assert value_scale(cartpole_utility, (0.0, 100.0)) == 50.0
-    np.testing.assert_allclose(state_value(u, 0.5, 50.0), expected, rtol=1e-6)
+    value = state_value(u, Prior(), cartpole_utility, (0.0, 100.0))
+    np.testing.assert_allclose(value, expected, rtol=1e-6)
+    # Past the declared range (a pole beyond the failure angle), clipped to the return range.
+    assert float(state_value(jnp.array([-3.0, 3.0]), Prior(), cartpole_utility, (0, 100))) == 100
     with pytest.raises(ValueError, match="declares no range"):
         value_scale(stateless(lambda o, p: o, "bare"), (0.0, 1.0))
 
@@ -74,7 +79,7 @@ def test_jsrl_hands_over_at_ceil_w_times_the_horizon():
     for episode_step, guide in ((0, True), (49, True), (50, False)):
         decision = method.decide(params, obs, u, jnp.int32(5000), 0, jnp.int32(episode_step))
         assert bool(decision.extras) is guide
-        expected = method.prior.log_prob(u) if guide else decision.logits
+        expected = method.prior.log_prob(u) if guide else actor_logits(params, obs)
         np.testing.assert_allclose(decision.logits, expected, rtol=1e-6)
 
 
@@ -214,3 +219,22 @@ def test_train_refuses_a_utility_the_method_cannot_use(tmp_path, capsys, argv, m
         cli.main(["train", *argv, "--seeds", "1", "--episodes", "1", "--out", str(out)])
     assert exit_info.value.code == 2 and not out.exists()
     assert message in capsys.readouterr().err
+
+
+def test_pbrs_records_each_potential_once_for_the_step_and_again_for_the_next():
+    # A rollout on a 4x4 maze with learned walls (original-code): Phi(s') stored at step t is
+    # Phi(s) stored at t + 1 wherever the episode did not end, with the belief revised between.
+    problem = get_problem("maze")
+    method = configure("pbrs-ppo", problem, "original-code")
+    runs = problem.runs(method, (0,), 1, (4,))
+    one = jax.tree.map(lambda x: x[0], init_runs(runs, stack_runs(runs.env_params)))
+
+    def step(state, _):
+        return env_step(state, runs.env, runs.env_params[0], method)
+
+    _, rollout = jax.jit(lambda s: jax.lax.scan(step, s, length=300))(one)
+    here, there = (np.asarray(x) for x in rollout.extras)
+    going_on = ~np.asarray(rollout.done)[:-1]
+    assert going_on.sum() > 100 and np.asarray(rollout.done).any()
+    np.testing.assert_array_equal(there[:-1][going_on], here[1:][going_on])
+    assert np.all(there[np.asarray(rollout.done) & ~np.asarray(rollout.truncated)] == 0)

@@ -60,16 +60,20 @@ def demonstrate(
     env_params: Any,
     env: Env,
     expert: Utility,
-    episodes: int,
+    episodes: int | None,
     steps: int,
     act: Act = greedy,
 ) -> Demonstrations:
-    """Run ``expert`` (its belief revised after every step) for ``episodes`` episodes, in a
-    ``steps`` buffer, acting by ``act`` (the argmax unless told otherwise)."""
+    """Run ``expert`` (its belief revised after every step) for ``episodes`` episodes (None:
+    the whole ``steps`` buffer, however many episodes that is), acting by ``act`` (the argmax
+    unless told otherwise)."""
+    limit = jnp.iinfo(jnp.int32).max if episodes is None else episodes
 
     def step(carry, step_key):
         obs, state, belief, done_episodes = carry
         action_key, reset_key = jax.random.split(step_key)
+        # The action's key is folded from the step's, so the env's and the reset's keys are
+        # those of an expert that needs none (IL PPO's demonstrations, unchanged).
         action = act(jax.random.fold_in(step_key, 1), expert(belief, obs, env_params))
         ts = env.step(action_key, state, action, env_params)
         belief = expert.update(belief, obs, action, ts.obs, env_params)
@@ -77,13 +81,18 @@ def demonstrate(
         reset_obs, reset_state = env.reset(reset_key, env_params)
         next_obs = jnp.where(done, reset_obs, ts.obs)
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
-        record = Demonstrations(obs, action, ts.reward, done, done_episodes < episodes)
+        record = Demonstrations(obs, action, ts.reward, done, done_episodes < limit)
         return (next_obs, next_state, belief, done_episodes + done.astype(jnp.int32)), record
 
     reset_key, run_key = jax.random.split(key)
     obs, state = env.reset(reset_key, env_params)
     start = (obs, state, belief, jnp.int32(0))
     _, demos = jax.lax.scan(step, start, jax.random.split(run_key, steps))
+    if episodes is None:
+        # Whole episodes only (where one ended): the unfinished last one's discounted returns
+        # would be cut short as if it had terminated.
+        complete = jnp.cumsum(demos.done[::-1])[::-1] > 0
+        demos = demos._replace(mask=jnp.where(jnp.any(complete), complete, demos.mask))
     return demos
 
 

@@ -187,6 +187,12 @@ class Method:
         return {"method": self.name, **_plain(self)}
 
 
+def require_utility(method: Method) -> None:
+    """Refuse, in a method's ``__post_init__``, a configuration without a utility."""
+    if method.utility is None:
+        raise ValueError(f"method {method.name!r} needs a utility")
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, Utility):
         return value.name

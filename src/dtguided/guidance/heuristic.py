@@ -1,11 +1,12 @@
 """A utility read as a state value: the potential of reward shaping and HuRL's heuristic.
 
 ``U(s, a)`` ranks actions; the methods that need a value of the state ``h(s)`` take the
-utility's soft maximum at the prior's temperature, ``T * logsumexp(U(s, .) / T)`` (the value
-of acting by p_DT), scaled so that the utility's declared range (``Utility.range``) spans the
-problem's return range. No other knowledge enters: where the utility ranks actions well but
-its maximum is no measure of how good the state is (cart pole's lean), the value is poor, and
-the injection study shows what that costs (``docs/methods.md``).
+utility's expected value under the DT agent's policy, ``v(s) = sum_a p_DT(a|s) U(s, a)`` (what
+acting by p_DT is worth in utility units), mapped affinely from the utility's declared range
+(``Utility.range``) onto the problem's return range: ``h = R_min + (v - U_min) * (R_max -
+R_min) / (U_max - U_min)``, clipped to the return range. No other knowledge enters: where the
+utility ranks actions well but its values say little about how good the state is, ``h`` is a
+poor value, and the injection study shows what that costs (``docs/methods.md``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
 
 
@@ -27,20 +29,25 @@ def value_scale(utility: Utility, return_range: tuple[float, float]) -> float:
     return (return_range[1] - return_range[0]) / (high - low)
 
 
-def state_value(utilities: jax.Array, temperature: float, scale: float) -> jax.Array:
-    """``scale * T * logsumexp(U / T)`` over the last axis."""
-    return scale * temperature * jax.nn.logsumexp(utilities / temperature, axis=-1)
+def state_value(
+    utilities: jax.Array, prior: Prior, utility: Utility, return_range: tuple[float, float]
+) -> jax.Array:
+    """``h(s)`` of the module docstring, over the last axis of ``utilities``."""
+    expected = jnp.sum(jnp.exp(prior.log_prob(utilities)) * utilities, axis=-1)
+    value = return_range[0] + (expected - utility.range[0]) * value_scale(utility, return_range)
+    return jnp.clip(value, *return_range)
 
 
 def step_values(
     utilities: jax.Array,
     next_utilities: jax.Array,
     terminated: jax.Array,
-    temperature: float,
-    scale: float,
+    prior: Prior,
+    utility: Utility,
+    return_range: tuple[float, float],
 ) -> tuple[jax.Array, jax.Array]:
     """``(h(s), h(s'))`` of one step, ``h(s') = 0`` where ``s'`` is terminal (episodic tasks
     keep PBRS's guarantee only so; a truncated step's ``s'`` keeps its value)."""
-    here = state_value(utilities, temperature, scale)
-    there = state_value(next_utilities, temperature, scale)
+    here = state_value(utilities, prior, utility, return_range)
+    there = state_value(next_utilities, prior, utility, return_range)
     return here, jnp.where(terminated, 0.0, there)

@@ -12,6 +12,12 @@ from dtguided.guidance.utilities import Utility
 DTAction = Literal["sample", "argmax"]
 
 
+def check_dt_action(action: str) -> None:
+    """Refuse an unknown DT action rule (any other string would act as the argmax)."""
+    if action not in ("sample", "argmax"):
+        raise ValueError(f"unknown DT action rule {action!r}; expected sample or argmax")
+
+
 @dataclass(frozen=True)
 class Knowledge:
     """A problem's utility, the prior that DT-guided PPO fuses, and the DT agent's action rule.

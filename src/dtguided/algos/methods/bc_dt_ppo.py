@@ -14,20 +14,17 @@ import time
 from dataclasses import dataclass, field
 
 import jax
+import numpy as np
 
-from dtguided.algos.method import Runs, Source, WarmStart, register_method
+from dtguided.algos.method import Runs, Source, WarmStart, register_method, require_utility
 from dtguided.algos.methods.dt import dt_logits
 from dtguided.algos.methods.il_ppo import clone
 from dtguided.algos.methods.ppo import PPO
 from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import learner_ppo
-from dtguided.guidance.knowledge import DTAction
+from dtguided.guidance.knowledge import DTAction, check_dt_action
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
-
-#: Demonstrations are counted in steps, so a DT agent that rarely ends an episode (a maze it
-#: wanders in) still fills its buffer: this many episodes is never the limit.
-_UNBOUNDED_EPISODES = 2**30
 
 
 @register_method
@@ -46,8 +43,8 @@ class BCDTPPO(PPO):
     demo_steps: int = 10_000
 
     def __post_init__(self) -> None:
-        if self.utility is None:
-            raise ValueError(f"method {self.name!r} needs a utility")
+        require_utility(self)
+        check_dt_action(self.dt_action)
         if self.demo_steps < self.ppo.batch_size:
             raise ValueError(f"demo_steps must be >= one batch ({self.ppo.batch_size})")
 
@@ -58,9 +55,8 @@ class BCDTPPO(PPO):
 
     def warm_start(self, runs: Runs) -> WarmStart:
         start = time.perf_counter()
-        learners, agree, steps = clone(
-            runs, self.utility, self.ppo, _UNBOUNDED_EPISODES, self.demo_steps, self.act
-        )
+        learners, agree, _ = clone(runs, self.utility, self.ppo, None, self.demo_steps, self.act)
+        steps = np.full(len(runs.seeds), self.demo_steps)  # all watched, whole episodes cloned
         return WarmStart(learners, steps, time.perf_counter() - start, {"agreement": agree})
 
     @classmethod

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from dtguided.algos.method import Decision, Method, Source, register_method
 from dtguided.algos.ppo import PPOConfig
-from dtguided.guidance.knowledge import DTAction
+from dtguided.guidance.knowledge import DTAction, check_dt_action
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
 
@@ -45,10 +45,7 @@ class DT(Method):
     def __post_init__(self) -> None:
         if self.utility is None:
             raise ValueError("method 'dt' needs a utility")
-        if self.dt_action not in ("sample", "argmax"):
-            raise ValueError(
-                f"unknown DT action rule {self.dt_action!r}; expected sample or argmax"
-            )
+        check_dt_action(self.dt_action)
 
     def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
         del params, obs, env_steps, minibatches, episode_step

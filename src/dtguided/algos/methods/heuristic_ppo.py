@@ -5,35 +5,47 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from dtguided.algos.method import Source
+import jax.numpy as jnp
+
+from dtguided.algos.method import Source, require_utility
 from dtguided.algos.methods.ppo import PPO
-from dtguided.algos.ppo import PPOConfig
+from dtguided.algos.ppo import PPOConfig, Transition
 from dtguided.algos.presets import learner_ppo
 from dtguided.guidance.heuristic import step_values, value_scale
+from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
 
 
 @dataclass(frozen=True)
 class HeuristicPPO(PPO):
-    """``return_range``: the problem's, which the utility's range is scaled to;
-    ``temperature``: the soft maximum's (the fusion prior's). Not registered."""
+    """``return_range``: the problem's, onto which the utility's range is mapped; ``prior``:
+    the DT agent's policy under which the utility's expected value is taken (the fusion
+    prior). Not registered."""
 
     looks_ahead = True
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     utility: Utility | None = None
     return_range: tuple[float, float] = (0.0, 1.0)
-    temperature: float = 0.5
+    prior: Prior = field(default_factory=Prior)
 
     def __post_init__(self) -> None:
-        if self.utility is None:
-            raise ValueError(f"method {self.name!r} needs a utility")
-        value_scale(self.utility, self.return_range)
+        require_utility(self)
+        value_scale(self.utility, self.return_range)  # refuses a utility without a range
 
     def values(self, utilities, next_utilities, terminated):
         """``(h(s), h(s'))`` of a step, ``h(s') = 0`` at a terminal ``s'``."""
-        scale = value_scale(self.utility, self.return_range)
-        return step_values(utilities, next_utilities, terminated, self.temperature, scale)
+        return step_values(
+            utilities, next_utilities, terminated, self.prior, self.utility, self.return_range
+        )
+
+    def bootstrapped(self, rollout: Transition, next_values: jnp.ndarray) -> jnp.ndarray:
+        """``h(s')`` where the update looks past the step: 0 also at a truncated step when
+        PPO does not bootstrap truncation (``original-code``), which then ends the return
+        there as a terminal state would."""
+        if self.ppo.bootstrap_truncation:
+            return next_values
+        return jnp.where(rollout.truncated, 0.0, next_values)
 
     @classmethod
     def check(cls, problem: Source, variant: int | None) -> None:
@@ -44,8 +56,5 @@ class HeuristicPPO(PPO):
     def configure(cls, problem: Source, preset: str):
         knowledge = problem.knowledge(preset)
         return cls(
-            learner_ppo(preset),
-            knowledge.utility,
-            problem.return_range,
-            knowledge.fusion_prior.temperature,
+            learner_ppo(preset), knowledge.utility, problem.return_range, knowledge.fusion_prior
         )

@@ -65,7 +65,8 @@ class HuRLPPO(HeuristicPPO):
     def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
         del minibatches
         lam = mixing(env_steps, self.initial_lambda, self.steps)
-        reward = reshaped_reward(rollout.reward, rollout.extras, lam, self.ppo.gamma)
+        next_value = self.bootstrapped(rollout, rollout.extras)
+        reward = reshaped_reward(rollout.reward, next_value, lam, self.ppo.gamma)
         reshaped = rollout._replace(reward=reward)
         batch = self.batch(learner, reshaped, last_obs, gamma=lam * self.ppo.gamma)
         return update(learner, batch, key, self.ppo)

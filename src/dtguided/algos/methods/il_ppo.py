@@ -42,10 +42,11 @@ class ExpertActs(PPO):
 
 
 def clone(
-    runs: Runs, demonstrator: Utility, config, episodes: int, steps: int, act: Act = greedy
+    runs: Runs, demonstrator: Utility, config, episodes: int | None, steps: int, act: Act = greedy
 ) -> tuple:
     """Each run watches ``demonstrator`` act by ``act`` for ``episodes`` episodes (in a buffer
-    of ``steps``) and clones it: (learners, agreement, demonstrated steps)."""
+    of ``steps``; None: the whole buffer) and clones it: (learners, agreement, demonstrated
+    steps). Here rather than in ``imitation``, which ``train`` would import back."""
     keys = jnp.stack([jax.random.fold_in(jax.random.key(s), _DEMO_STREAM) for s in runs.seeds])
     learners = init_learners(runs.seeds, runs.env, config)
     stacked_params = stack_runs(runs.env_params)

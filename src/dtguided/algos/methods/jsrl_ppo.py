@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 
-from dtguided.algos.method import Decision, Source, register_method
+from dtguided.algos.method import Decision, Source, register_method, require_utility
 from dtguided.algos.methods.dt import dt_logits
 from dtguided.algos.methods.ppo import PPO
 from dtguided.algos.networks import actor_logits
 from dtguided.algos.ppo import PPOConfig, update
 from dtguided.algos.presets import learner_ppo
-from dtguided.guidance.knowledge import DTAction
+from dtguided.guidance.knowledge import DTAction, check_dt_action
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import GuidanceSchedule, linear
 from dtguided.guidance.utilities import Utility
@@ -53,8 +53,8 @@ class JSRLPPO(PPO):
     horizon: int = 100
 
     def __post_init__(self) -> None:
-        if self.utility is None:
-            raise ValueError(f"method {self.name!r} needs a utility")
+        require_utility(self)
+        check_dt_action(self.dt_action)
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
 

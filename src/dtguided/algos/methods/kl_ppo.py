@@ -3,16 +3,17 @@
 guidance weight. The network alone acts; the prior only pulls its updates.
 
 The KL-regularised objective's optimum is ``pi ∝ p_DT * exp(Q / beta)``, logits
-``log p_DT + Q / beta``: DT-guided PPO's fusion at ``w = 1`` when ``beta = 1`` (the default
-``strength``). The difference is where the prior acts: in the loss here, in the acting policy
-there, so KL PPO's first episodes are the untrained network's.
+``log p_DT + Q / beta``: the form of DT-guided PPO's fusion at ``w = 1`` when ``beta = 1`` (the
+default ``strength``; the form only, as PPO's normalised advantages are not ``Q``). The
+difference is where the prior acts: in the loss here, in the acting policy there, so KL PPO's
+first episodes are the untrained network's.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from dtguided.algos.method import Decision, Source, register_method
+from dtguided.algos.method import Decision, Source, register_method, require_utility
 from dtguided.algos.methods.ppo import PPO, network_decision
 from dtguided.algos.ppo import PPOConfig, update
 from dtguided.algos.presets import learner_ppo
@@ -37,8 +38,7 @@ class KLPPO(PPO):
     strength: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.utility is None:
-            raise ValueError(f"method {self.name!r} needs a utility")
+        require_utility(self)
         if self.strength < 0:
             raise ValueError(f"strength must be >= 0, got {self.strength}")
 

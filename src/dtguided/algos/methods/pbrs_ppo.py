@@ -34,6 +34,7 @@ class PBRSPPO(HeuristicPPO):
 
     def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
         potential, next_potential = rollout.extras
+        next_potential = self.bootstrapped(rollout, next_potential)
         reward = shaped_reward(rollout.reward, potential, next_potential, self.ppo.gamma)
         shaped = rollout._replace(reward=reward)
         return super().update(learner, shaped, last_obs, key, env_steps, minibatches)
