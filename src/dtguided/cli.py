@@ -151,10 +151,25 @@ def _add_train(commands) -> None:
 
 
 def _add_guidance_options(train) -> None:
+    from dtguided.guidance.corruption import CORRUPTIONS
+
     train.add_argument(
         "--utility",
         metavar="NAME",
         help="one of the problem's named utilities instead of the preset's (dtguided list)",
+    )
+    train.add_argument(
+        "--utility-corruption",
+        choices=CORRUPTIONS,
+        help="make the utility wrong on purpose: inverted ((1 - 2P) U), shuffled (actions "
+        "permuted in a share P of states), noisy (Gaussian noise of P times U's spread per "
+        "state); fixed per state and seed (docs/robustness.md)",
+    )
+    train.add_argument(
+        "--corruption-level",
+        type=_unit_weight,
+        metavar="P",
+        help="the corruption's level P in [0, 1] (default 1)",
     )
     train.add_argument(
         "--temperature", type=_temperature, metavar="T", help="p_DT = softmax(U/T) (preset: 0.5)"
@@ -390,6 +405,8 @@ def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 #: ``dtguided train`` options that set a field of the method, and the field they set.
 _OVERRIDES = {
     "utility": "utility",
+    "utility_corruption": "utility",
+    "corruption_level": "utility",
     "temperature": "prior",
     "prior": "prior",
     "schedule": "schedule",
@@ -420,6 +437,13 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
     changes = {}
     if args.utility is not None:
         changes["utility"] = problem.utility_named(args.utility).name
+    if args.corruption_level is not None and args.utility_corruption in (None, "none"):
+        raise ValueError("--corruption-level needs --utility-corruption")
+    if args.utility_corruption not in (None, "none"):
+        level = 1.0 if args.corruption_level is None else args.corruption_level
+        base = changes.get("utility", method.utility.name)
+        corrupted = f"{base}/{args.utility_corruption}@{level:g}"
+        changes["utility"] = problem.utility_named(corrupted).name
     if "prior" in has and (args.prior or args.temperature):
         prior = method.prior
         changes["prior"] = Prior(args.prior or prior.kind, args.temperature or prior.temperature)

@@ -86,7 +86,7 @@ def _start(
     """One run's starting state around its fresh learner (pure: vmapped over the runs)."""
     key, reset_key = jax.random.split(jax.random.fold_in(jax.random.key(seed), _RUN_STREAM))
     obs, env_state = env.reset(reset_key, env_params)
-    belief = method.utility.init(env_params) if method.utility is not None else ()
+    belief = method.utility.run_belief(env_params, seed) if method.utility is not None else ()
     zero = jnp.int32(0)
     return RunState(
         learner,

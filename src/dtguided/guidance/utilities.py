@@ -50,6 +50,9 @@ class Utility:
     update: Callable[[Belief, jax.Array, jax.Array, jax.Array, Any], Belief] = _keep_belief
     range: tuple[float, float] | None = None
     impossible: Callable[[jax.Array], jax.Array] | None = None
+    #: ``per_run(belief, key)``: the belief given a run's own randomness (``key`` from the
+    #: run's seed), for utilities that draw something per run (a corruption's permutations).
+    per_run: Callable[[Belief, jax.Array], Belief] | None = None
 
     def __post_init__(self) -> None:
         if self.range is not None and not self.range[0] < self.range[1]:
@@ -57,6 +60,13 @@ class Utility:
 
     def __call__(self, belief: Belief, obs: jax.Array, env_params: Any) -> jax.Array:
         return self.fn(belief, obs, env_params)
+
+    def run_belief(self, env_params: Any, seed) -> Belief:
+        """The belief a run of ``seed`` starts from."""
+        belief = self.init(env_params)
+        if self.per_run is None:
+            return belief
+        return self.per_run(belief, jax.random.key(seed))
 
     @property
     def learns(self) -> bool:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from dtguided.algos.method import Method, Runs
 from dtguided.envs.base import Env
+from dtguided.guidance.corruption import corrupt, parse
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
 
@@ -85,12 +86,17 @@ class Problem:
         return {utility.name: utility for utility in named}
 
     def utility_named(self, name: str) -> Utility:
+        """One of :meth:`utilities` by its name, or corrupted: ``"NAME/KIND@LEVEL"``
+        (``guidance.corruption``)."""
+        base, _, corruption = name.partition("/")
         utilities = self.utilities()
-        if name not in utilities:
+        if base not in utilities:
             raise ValueError(
-                f"unknown utility {name!r} for {self.name}; expected one of {', '.join(utilities)}"
+                f"unknown utility {base!r} for {self.name}; expected one of {', '.join(utilities)}"
             )
-        return utilities[name]
+        if corruption:
+            return corrupt(utilities[base], parse(corruption))
+        return utilities[base]
 
     def missing(self) -> str | None:
         """What to install where the problem needs an optional extra that is missing."""

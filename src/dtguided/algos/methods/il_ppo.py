@@ -63,7 +63,8 @@ def clone(
 
         return jax.vmap(one)(keys, beliefs, stacked_params, learners)
 
-    beliefs = jax.jit(jax.vmap(demonstrator.init))(stacked_params)
+    seeds = jnp.asarray(runs.seeds, dtype=jnp.int32)
+    beliefs = jax.jit(jax.vmap(demonstrator.run_belief))(stacked_params, seeds)
     learners, agree, demo_steps = prepare(keys, beliefs, stacked_params, learners)
     return jax.block_until_ready(learners), np.asarray(agree), np.asarray(demo_steps)
 

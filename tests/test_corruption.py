@@ -1,0 +1,127 @@
+"""Corrupted utilities against hand-computed values: each corruption's rule, inverted twice is
+the identity, the same seed gives the same draws and another seed others, and the command
+line's flags."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtguided import cli
+from dtguided.guidance.corruption import Corruption, corrupt, corrupt_values, state_key
+from dtguided.guidance.utilities import stateless
+from dtguided.problems import get_problem
+
+VALUES = jnp.array([0.1, -0.3, 0.7, 0.2])
+OBS = jnp.array([1.5, -2.0])
+KEY = jax.random.key(7)
+
+
+def _fixed(obs, params):
+    del params
+    return jnp.array([0.1, -0.3, 0.7, 0.2]) + 0.0 * obs[0]
+
+
+FIXED = stateless(_fixed, "fixed", range=(-1.0, 1.0))
+
+
+def test_inverted_scales_by_one_minus_twice_the_level():
+    for level, scale in ((1.0, -1.0), (0.5, 0.0), (0.25, 0.5), (0.0, 1.0)):
+        out = corrupt_values(Corruption("inverted", level), VALUES, KEY, OBS)
+        np.testing.assert_allclose(out, scale * np.asarray(VALUES), rtol=1e-6)
+    once = corrupt(FIXED, Corruption("inverted"))
+    twice = corrupt(once, Corruption("inverted"))
+    belief = twice.run_belief(None, 3)
+    np.testing.assert_array_equal(twice(belief, OBS, None), FIXED((), OBS, None))
+    assert once.range == (-1.0, 1.0) and corrupt(FIXED, Corruption("inverted", 0.25)).range == (
+        -0.5,
+        0.5,
+    )
+
+
+def test_shuffled_permutes_the_actions_of_a_share_of_the_states():
+    full = corrupt_values(Corruption("shuffled", 1.0), VALUES, KEY, OBS)
+    assert sorted(np.asarray(full).tolist()) == sorted(np.asarray(VALUES).tolist())
+    # The permutation is the one drawn from the state's key (hand-derived here).
+    _, permute_key = jax.random.split(state_key(KEY, OBS))
+    expected = np.asarray(VALUES)[np.asarray(jax.random.permutation(permute_key, 4))]
+    np.testing.assert_array_equal(full, expected)
+    np.testing.assert_array_equal(
+        corrupt_values(Corruption("shuffled", 0.0), VALUES, KEY, OBS), VALUES
+    )
+    # At level 0.3, about 30% of 400 states are permuted (binomial: 3 standard deviations).
+    states = jax.random.normal(jax.random.key(1), (400, 2))
+    shuffle = jax.vmap(lambda o: corrupt_values(Corruption("shuffled", 0.3), VALUES, KEY, o))
+    changed = np.any(np.asarray(shuffle(states)) != np.asarray(VALUES), axis=1)
+    # A drawn permutation can be the identity (1 in 24): the share changed is 0.3 * 23 / 24.
+    share, sd = 0.3 * 23 / 24, np.sqrt(0.3 * 0.7 / 400)
+    assert abs(changed.mean() - share) < 3 * sd
+
+
+def test_noisy_adds_gaussian_noise_of_the_level_times_the_states_spread():
+    out = corrupt_values(Corruption("noisy", 0.5), VALUES, KEY, OBS)
+    draw_key, _ = jax.random.split(state_key(KEY, OBS))
+    noise = np.asarray(jax.random.normal(draw_key, (4,)))
+    np.testing.assert_allclose(out, np.asarray(VALUES) + 0.5 * 1.0 * noise, rtol=1e-6)  # spread 1
+    flat = jnp.zeros(4)
+    np.testing.assert_array_equal(corrupt_values(Corruption("noisy", 1.0), flat, KEY, OBS), flat)
+
+
+def test_a_corruption_is_fixed_per_state_and_seed_and_differs_between_seeds():
+    noisy = corrupt(FIXED, Corruption("noisy", 1.0))
+    same = [noisy(noisy.run_belief(None, 11), OBS, None) for _ in range(2)]
+    np.testing.assert_array_equal(*same)
+    other = noisy(noisy.run_belief(None, 12), OBS, None)
+    assert not np.allclose(same[0], other)
+    elsewhere = noisy(noisy.run_belief(None, 11), OBS + 1.0, None)
+    assert not np.allclose(same[0], elsewhere)
+
+
+def test_the_maze_utility_by_its_corrupted_name_keeps_its_belief_and_walls():
+    maze = get_problem("maze")
+    utility = maze.utility_named("maze-manhattan-learned-walls/inverted@1")
+    assert utility.name == "maze-manhattan-learned-walls/inverted@1" and utility.learns
+    plain = maze.utility_named("maze-manhattan-learned-walls")
+    env = maze.env((4,))
+    params = maze.params(env, 4, 0)
+    belief, base = utility.run_belief(params, 0), plain.init(params)
+    obs = jnp.array([0.0, 0.0])
+    np.testing.assert_allclose(utility(belief, obs, params), -plain(base, obs, params))
+    with pytest.raises(ValueError, match="unknown utility corruption 'upside-down'"):
+        maze.utility_named("maze-euclidean/upside-down")
+
+
+def test_train_with_an_inverted_utility_and_the_flags_errors(capsys):
+    assert (
+        cli.main(
+            [
+                "train",
+                "--env",
+                "maze",
+                "--maze-size",
+                "3",
+                "--agent",
+                "dt",
+                "--utility-corruption",
+                "inverted",
+                "--seeds",
+                "2",
+                "--episodes",
+                "3",
+            ]
+        )
+        == 0
+    )
+    # The inverted DT agent walks into walls (utility 0 now beats every open move's negative).
+    assert "first 3 episodes: -1.000" in capsys.readouterr().out
+    for argv, message in (
+        (["--agent", "ppo", "--utility-corruption", "noisy"], "does not apply to ppo"),
+        (["--agent", "dt", "--corruption-level", "0.3"], "needs --utility-corruption"),
+        (["--agent", "dt", "--utility-corruption", "noisy", "--corruption-level", "2"], "[0, 1]"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(["train", "--env", "maze", *argv])
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err
