@@ -46,8 +46,13 @@ def test_shuffled_permutes_the_actions_of_a_share_of_the_states():
     assert sorted(np.asarray(full).tolist()) == sorted(np.asarray(VALUES).tolist())
     # The permutation is the one drawn from the state's key (hand-derived here).
     _, permute_key = jax.random.split(state_key(KEY, OBS))
-    expected = np.asarray(VALUES)[np.asarray(jax.random.permutation(permute_key, 4))]
-    np.testing.assert_array_equal(full, expected)
+    order = np.asarray(jax.random.permutation(permute_key, 4))
+    if np.array_equal(order, np.arange(4)):  # never the identity: rolled by one instead
+        order = np.roll(order, 1)
+    np.testing.assert_array_equal(full, np.asarray(VALUES)[order])
+    # Two actions: every shuffled state has them swapped.
+    pair = corrupt_values(Corruption("shuffled", 1.0), jnp.array([1.0, 2.0]), KEY, OBS)
+    np.testing.assert_array_equal(pair, [2.0, 1.0])
     np.testing.assert_array_equal(
         corrupt_values(Corruption("shuffled", 0.0), VALUES, KEY, OBS), VALUES
     )
@@ -55,9 +60,7 @@ def test_shuffled_permutes_the_actions_of_a_share_of_the_states():
     states = jax.random.normal(jax.random.key(1), (400, 2))
     shuffle = jax.vmap(lambda o: corrupt_values(Corruption("shuffled", 0.3), VALUES, KEY, o))
     changed = np.any(np.asarray(shuffle(states)) != np.asarray(VALUES), axis=1)
-    # A drawn permutation can be the identity (1 in 24): the share changed is 0.3 * 23 / 24.
-    share, sd = 0.3 * 23 / 24, np.sqrt(0.3 * 0.7 / 400)
-    assert abs(changed.mean() - share) < 3 * sd
+    assert abs(changed.mean() - 0.3) < 3 * np.sqrt(0.3 * 0.7 / 400)
 
 
 def test_noisy_adds_gaussian_noise_of_the_level_times_the_states_spread():
@@ -125,3 +128,23 @@ def test_train_with_an_inverted_utility_and_the_flags_errors(capsys):
             cli.main(["train", "--env", "maze", *argv])
         assert exit_info.value.code == 2
         assert message in capsys.readouterr().err
+
+
+def test_a_corruption_of_a_corruption_draws_per_seed_too():
+    twice = corrupt(corrupt(FIXED, Corruption("noisy", 1.0)), Corruption("inverted", 0.25))
+    first, second = (twice(twice.run_belief(None, seed), OBS, None) for seed in (1, 2))
+    assert not np.allclose(first, second)
+
+
+def test_a_noisy_run_gives_the_same_numbers_alone_and_in_a_batch():
+    from dtguided.algos import configure, train
+
+    maze = get_problem("maze")
+    method = configure("dt", maze)
+    method = type(method)(maze.utility_named("maze-euclidean/noisy@0.5"), dt_action="sample")
+    together = train(maze.runs(method, (0, 1, 2, 3, 4), 12, (4,)))
+    alone = train(maze.runs(method, (3,), 12, (4,)))
+    np.testing.assert_array_equal(together.returns[3], alone.returns[0])
+    assert len({tuple(r) for r in together.returns}) > 1
+    plain = train(maze.runs(configure("dt", maze), (3,), 12, (4,)))
+    assert not np.array_equal(plain.returns[0], alone.returns[0])

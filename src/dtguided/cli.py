@@ -423,6 +423,7 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
     """The command line's guidance options as changes to the configured method's fields (a
     utility by its name); an option the method has no use for is an error (ValueError), not
     silently ignored."""
+    from dtguided.guidance.corruption import level_text
     from dtguided.guidance.priors import Prior
     from dtguided.guidance.schedules import GuidanceSchedule
 
@@ -438,11 +439,11 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
     if args.utility is not None:
         changes["utility"] = problem.utility_named(args.utility).name
     if args.corruption_level is not None and args.utility_corruption in (None, "none"):
-        raise ValueError("--corruption-level needs --utility-corruption")
+        raise ValueError("--corruption-level needs --utility-corruption (other than none)")
     if args.utility_corruption not in (None, "none"):
         level = 1.0 if args.corruption_level is None else args.corruption_level
         base = changes.get("utility", method.utility.name)
-        corrupted = f"{base}/{args.utility_corruption}@{level:g}"
+        corrupted = f"{base}/{args.utility_corruption}@{level_text(level)}"
         changes["utility"] = problem.utility_named(corrupted).name
     if "prior" in has and (args.prior or args.temperature):
         prior = method.prior

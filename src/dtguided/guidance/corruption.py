@@ -47,10 +47,29 @@ class Corruption:
             raise ValueError(f"corruption level must be in [0, 1], got {self.level}")
 
 
+def _words(obs: jax.Array) -> jax.Array:
+    """The observation's bits as uint32 words: integers as they are, floats as float32 with
+    -0.0 read as 0.0 (equal states, equal keys)."""
+    flat = jnp.ravel(obs)
+    if jnp.issubdtype(flat.dtype, jnp.integer):
+        return flat.astype(jnp.int32).view(jnp.uint32)
+    flat = flat.astype(jnp.float32)
+    return jax.lax.bitcast_convert_type(jnp.where(flat == 0, 0.0, flat), jnp.uint32)
+
+
+def _hash(words: jax.Array, multiplier: int) -> jax.Array:
+    """One vectorised 32-bit hash of the words (each mixed with its position, then summed)."""
+    position = jnp.arange(words.size, dtype=jnp.uint32) * jnp.uint32(0x9E3779B9)
+    mixed = (words ^ position) * jnp.uint32(multiplier)
+    mixed = mixed ^ (mixed >> jnp.uint32(15))
+    return jnp.sum(mixed * jnp.uint32(0x2C1B3C6D), dtype=jnp.uint32)
+
+
 def state_key(key: jax.Array, obs: jax.Array) -> jax.Array:
-    """A key for this observation: ``key`` with each of its float32 bits folded in."""
-    bits = jax.lax.bitcast_convert_type(jnp.ravel(obs).astype(jnp.float32), jnp.uint32)
-    return jax.lax.fori_loop(0, bits.size, lambda i, k: jax.random.fold_in(k, bits[i]), key)
+    """A key for this observation: ``key`` with two independent hashes of its bits folded in."""
+    words = _words(obs)
+    key = jax.random.fold_in(key, _hash(words, 0x85EBCA6B))
+    return jax.random.fold_in(key, _hash(words, 0xC2B2AE35))
 
 
 def corrupt_values(
@@ -63,27 +82,49 @@ def corrupt_values(
         return (1.0 - 2.0 * corruption.level) * values
     draw_key, permute_key = jax.random.split(state_key(key, obs))
     if corruption.kind == "shuffled":
-        permuted = values[jax.random.permutation(permute_key, values.shape[-1])]
+        order = jax.random.permutation(permute_key, values.shape[-1])
+        identity = jnp.all(order == jnp.arange(order.size))
+        order = jnp.where(identity, jnp.roll(order, 1), order)  # never the identity
+        permuted = values[order]
         return jnp.where(jax.random.uniform(draw_key) < corruption.level, permuted, values)
     noise = jax.random.normal(draw_key, values.shape)
     return values + corruption.level * (jnp.max(values) - jnp.min(values)) * noise
 
 
 def _corrupted_range(corruption: Corruption, utility: Utility):
-    """The declared range still holds for ``inverted`` (mirrored and shrunk) and ``shuffled``;
-    noise can leave it, so a noisy utility declares none."""
-    if utility.range is None or corruption.kind == "noisy":
-        return None if corruption.kind == "noisy" else utility.range
-    if corruption.kind == "inverted" and corruption.level > 0:
-        scale = 1.0 - 2.0 * corruption.level
-        low, high = sorted((scale * utility.range[0], scale * utility.range[1]))
-        return (low, high) if low < high else None
-    return utility.range
+    """The declared range still holds for ``inverted`` (mirrored and shrunk; none when flat)
+    and ``shuffled``; noise can leave it, so a noisy utility declares none."""
+    if utility.range is None or corruption.level == 0 or corruption.kind == "shuffled":
+        return utility.range
+    if corruption.kind == "noisy":
+        return None
+    scale = 1.0 - 2.0 * corruption.level
+    low, high = sorted((scale * utility.range[0], scale * utility.range[1]))
+    return (low, high) if low < high else None
+
+
+def _corrupted_impossible(corruption: Corruption, utility: Utility):
+    """``inverted`` keeps the impossible actions, read from the values before the scaling
+    (none when the utility is flat); the other corruptions move or blur them."""
+    if utility.impossible is None or corruption.level == 0:
+        return utility.impossible
+    scale = 1.0 - 2.0 * corruption.level
+    if corruption.kind != "inverted" or scale == 0:
+        return None
+    return lambda values: utility.impossible(values / scale)
+
+
+def level_text(level: float) -> str:
+    """The level as a name shows it: exact (the shortest text that reads back as it), "1" for 1."""
+    text = repr(float(level))
+    return text[:-2] if text.endswith(".0") else text
 
 
 def parse(text: str) -> Corruption:
     """``"inverted@0.5"`` (or ``"inverted"``, level 1) as a :class:`Corruption`."""
     kind, _, level = text.partition("@")
+    if "/" in level:
+        raise ValueError(f"bad utility corruption {text!r}: one corruption per name")
     try:
         return Corruption(kind, float(level) if level else 1.0)
     except ValueError as error:
@@ -110,16 +151,18 @@ def corrupt(utility: Utility, corruption: Corruption) -> Utility:
 
     def per_run(belief, key):
         inner, _ = belief
+        if utility.per_run is not None:  # a corruption of a corrupted utility
+            inner = utility.per_run(inner, jax.random.fold_in(key, CORRUPTION_STREAM))
         return inner, jax.random.fold_in(key, CORRUPTION_STREAM)
 
-    name = f"{utility.name}/{corruption.kind}@{corruption.level:g}"
+    name = f"{utility.name}/{corruption.kind}@{level_text(corruption.level)}"
     learning = {"update": update} if utility.learns else {}  # else the belief is kept as is
     return Utility(
         name,
         fn,
         init,
         range=_corrupted_range(corruption, utility),
-        impossible=utility.impossible if corruption.kind == "inverted" else None,
+        impossible=_corrupted_impossible(corruption, utility),
         per_run=per_run,
         **learning,
     )

@@ -55,6 +55,11 @@ class batched:
     """
 
     def __init__(self, utility: Utility, env_params: Any = None):
+        if utility.per_run is not None:
+            raise ValueError(
+                f"utility {utility.name!r} draws per run (a corruption): the SB3 integration "
+                "has no run seed for it; corrupt the utility in your own function instead"
+            )
         if utility.learns:
             raise ValueError(
                 f"utility {utility.name!r} learns a belief; the SB3 integration takes "

@@ -88,15 +88,17 @@ class Problem:
     def utility_named(self, name: str) -> Utility:
         """One of :meth:`utilities` by its name, or corrupted: ``"NAME/KIND@LEVEL"``
         (``guidance.corruption``)."""
-        base, _, corruption = name.partition("/")
         utilities = self.utilities()
+        if name in utilities:
+            return utilities[name]
+        base, _, corruption = name.partition("/")
         if base not in utilities:
             raise ValueError(
                 f"unknown utility {base!r} for {self.name}; expected one of {', '.join(utilities)}"
             )
-        if corruption:
-            return corrupt(utilities[base], parse(corruption))
-        return utilities[base]
+        if not corruption:
+            raise ValueError(f"utility name {name!r}: no corruption after the '/'")
+        return corrupt(utilities[base], parse(corruption))
 
     def missing(self) -> str | None:
         """What to install where the problem needs an optional extra that is missing."""
@@ -169,6 +171,9 @@ RESERVED_FLAGS = frozenset(
         "--distillation",
         "--distillation-target",
         "--utility",
+        "--utility-corruption",
+        "--corruption-level",
+        "--workers",
         "--out",
         "--help",
         "--plugin",
