@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import html
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -187,10 +188,8 @@ PHASES = (("first 50", 0, 50), ("first 100", 0, 100), ("last 50", -50, None))
 
 
 def _window(returns: np.ndarray, start: int, end: int | None) -> np.ndarray:
-    """Each run's mean return over ``returns[:, start:end]`` (the whole run if shorter)."""
-    episodes = returns.shape[1]
-    if episodes < abs(start) or (end is not None and episodes < end):
-        start, end = (-min(episodes, -start), None) if start < 0 else (0, min(episodes, end))
+    """Each run's mean return over ``returns[:, start:end]`` (slicing clamps: the whole run
+    where it is shorter)."""
     return returns[:, start:end].mean(axis=1)
 
 
@@ -404,19 +403,26 @@ def _interval(point, interval) -> str:
     return f"{np.ravel(point)[0]:.3f} [{low:.3f}, {high:.3f}]"
 
 
-def _estimates(scores, func):
-    """rliable's stratified bootstrap, seeded.
+@contextmanager
+def _seeded_bootstrap():
+    """rliable's bootstraps, seeded.
 
     rliable's ``StratifiedBootstrap`` draws its resamples from NumPy's global generator and
     ignores the ``random_state`` it is given (rliable 1.2), so the global generator is seeded
-    here, and restored after: the same store gives the same intervals.
+    here, and restored after: the same store gives the same intervals and bands.
     """
     state = np.random.get_state()
     np.random.seed(0)
     try:
-        return rly.get_interval_estimates(scores, func, reps=RLIABLE_REPS)
+        yield
     finally:
         np.random.set_state(state)
+
+
+def _estimates(scores, func):
+    """rliable's stratified-bootstrap interval estimates, seeded."""
+    with _seeded_bootstrap():
+        return rly.get_interval_estimates(scores, func, reps=RLIABLE_REPS)
 
 
 def _scores(cells: list[Cell]) -> dict[str, np.ndarray]:
@@ -469,12 +475,8 @@ def _profile_figure(cells: list[Cell], folder: Path, preset: str) -> list[Path]:
     scores = _scores(cells)
     if len(scores) < 2:
         return []
-    state = np.random.get_state()
-    np.random.seed(0)  # rliable's bootstrap draws from the global generator (see _estimates)
-    try:
+    with _seeded_bootstrap():
         profiles, bands = rly.create_performance_profile(scores, PROFILE_TAUS, reps=RLIABLE_REPS)
-    finally:
-        np.random.set_state(state)
     paths = figures.performance_profiles(profiles, bands, PROFILE_TAUS, folder, preset)
     return [p for p in paths if p.suffix == ".png"]
 
