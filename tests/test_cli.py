@@ -59,7 +59,16 @@ def test_output_folder_that_is_a_file(capsys, tmp_path):
 
 def test_help_texts_are_formatted(capsys):
     """argparse %-formats help strings but not descriptions: a literal '%%' shows as typed."""
-    for command in ("train", "reproduce", "report", "export", "migrate", "list"):
+    for command in (
+        "train",
+        "reproduce",
+        "report",
+        "export",
+        "migrate",
+        "list",
+        "evaluate",
+        "render",
+    ):
         with pytest.raises(SystemExit) as exit_info:
             main([command, "--help"])
         assert exit_info.value.code == 0

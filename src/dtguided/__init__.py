@@ -2,6 +2,7 @@
 
 Importing it registers the Gymnasium environments ``dtguided/CartPole-v0`` and
 ``dtguided/Maze-v0`` (lazily: nothing heavy is imported until ``gymnasium.make``).
+``dtguided.load_agent(folder, seed)`` loads a saved agent (``experiments.artifacts``).
 """
 
 __version__ = "0.1.0"
@@ -16,3 +17,11 @@ def _register() -> None:
 
 
 _register()
+
+
+def __getattr__(name: str):
+    if name == "load_agent":  # imported on first use: JAX is heavy
+        from dtguided.experiments.artifacts import load_agent
+
+        return load_agent
+    raise AttributeError(f"module 'dtguided' has no attribute {name!r}")

@@ -144,10 +144,25 @@ def _add_train(commands) -> None:
         help="worker processes for the chunks of 50 seeds (default: one per core, at most one "
         "per chunk; 1: in this process); the numbers do not depend on it",
     )
+    _add_checkpoints_option(train)
     train.add_argument(
-        "--out", type=Path, metavar="DIR", help="write episodes.csv and run.json here"
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="write episodes.csv, run.json, the cell in DIR/results.duckdb and the runs' "
+        "networks in DIR/agents/ here (for evaluate, render and report)",
     )
     train.set_defaults(handler=_train, parser=train)
+
+
+def _add_checkpoints_option(command) -> None:
+    command.add_argument(
+        "--checkpoints",
+        type=_positive_int,
+        metavar="K",
+        help="keep each run's network every K episodes too (and the one it starts from), "
+        "not only the final one",
+    )
 
 
 def _add_guidance_options(train) -> None:
@@ -284,6 +299,14 @@ def _add_reproduce(commands) -> None:
         metavar="METHODS",
         help=f"comma-separated subset of {','.join(method_names())}",
     )
+    _add_checkpoints_option(reproduce)
+    reproduce.add_argument(
+        "--no-networks",
+        dest="networks",
+        action="store_false",
+        help="do not keep the runs' networks in DIR/agents/ (about 37 kB per run of a 64x64 "
+        "MLP and checkpoint)",
+    )
     _add_executor_options(reproduce)
     reproduce.add_argument(
         "--out", type=Path, default=Path("results"), metavar="DIR", help="(default ./results)"
@@ -356,6 +379,67 @@ def _add_store_commands(commands) -> None:
     migrate.set_defaults(handler=_migrate, parser=migrate)
 
 
+def _add_agent_choice(command) -> None:
+    """The options that pick saved agents: which cell of the folder, which checkpoint, how
+    they act."""
+    command.add_argument("--problem", metavar="NAME", help="only the cells of this problem")
+    command.add_argument("--variant", type=int, metavar="V", help="only this variant (maze size)")
+    command.add_argument("--method", metavar="NAME", help="only the cells of this method")
+    command.add_argument("--preset", choices=PRESETS, help="only the cells of this preset")
+    command.add_argument(
+        "--checkpoint",
+        type=_nonnegative_int,
+        metavar="K",
+        help="the network kept after K episodes (default: the final one)",
+    )
+    command.add_argument(
+        "--guidance-weight",
+        type=_bounded(float, lambda w: w >= 0, ">= 0"),
+        metavar="W",
+        help="act from the network fused with the utility at this fixed w (0: the network "
+        "alone); default: the method's own policy as training left it",
+    )
+    command.add_argument(
+        "--greedy", action="store_true", help="take the most likely action, not a sample"
+    )
+
+
+def _add_agent_commands(commands) -> None:
+    evaluate = commands.add_parser(
+        "evaluate",
+        help="run saved agents on fresh episodes; print and store their returns",
+        description="Run every saved agent of DIR (a train --out or reproduce --out folder) "
+        "on fresh episodes, seeded apart from training; print the mean return with a 95% "
+        "bootstrap CI over runs, and write the episodes to DIR/results.duckdb.",
+    )
+    evaluate.add_argument("dir", type=Path, metavar="DIR", help="a folder with saved agents")
+    evaluate.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=10,
+        metavar="N",
+        help="fresh episodes per run (default 10)",
+    )
+    _add_agent_choice(evaluate)
+    evaluate.set_defaults(handler=_evaluate, parser=evaluate)
+    render = commands.add_parser(
+        "render",
+        help="draw one episode of a saved agent as an animated GIF",
+        description="Play one fresh episode of the saved run of seed SEED and write it as a "
+        "GIF, each frame the env's picture with the step and the return so far.",
+    )
+    render.add_argument("dir", type=Path, metavar="DIR", help="a folder with saved agents")
+    render.add_argument(
+        "--run", type=_nonnegative_int, required=True, metavar="SEED", help="the run's seed"
+    )
+    render.add_argument("--out", type=Path, required=True, metavar="FILE", help="the GIF to write")
+    render.add_argument(
+        "--fps", type=_bounded(float, lambda f: f > 0, "> 0"), default=6.0, help="(default 6)"
+    )
+    _add_agent_choice(render)
+    render.set_defaults(handler=_render, parser=render)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dtguided",
@@ -372,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(commands)
     _add_reproduce(commands)
     _add_store_commands(commands)
+    _add_agent_commands(commands)
     listing = commands.add_parser(
         "list", help="print the registered problems (with their variants) and methods"
     )
@@ -469,7 +554,7 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
 
 def _train_job(args: argparse.Namespace):
     """The job a ``train`` command asks for (ValueError if its parts do not fit together)."""
-    from dtguided.experiments.jobs import Job, configured
+    from dtguided.experiments.jobs import Job, cell_key, configured
     from dtguided.experiments.output import check_output_dir
     from dtguided.plugins import loaded_plugins
 
@@ -486,10 +571,8 @@ def _train_job(args: argparse.Namespace):
     get_method(args.agent).check(problem, variant)
     options = _options(configure(args.agent, problem, args.preset), args, problem)
     configured(problem, args.agent, args.preset, options)  # the changes are valid fields
-    if args.out is not None:
-        check_output_dir(args.out)
     seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
-    return Job(
+    job = Job(
         problem.name,
         args.agent,
         args.preset,
@@ -499,7 +582,30 @@ def _train_job(args: argparse.Namespace):
         args.episodes,
         loaded_plugins(),
         tuple(options.items()),
+        args.checkpoints,
     )
+    if args.out is not None:
+        check_output_dir(args.out)
+        _check_store_takes(args.out, cell_key(job, variant))
+    return job
+
+
+def _check_store_takes(folder: Path, key) -> None:
+    """Refuse (ValueError) an --out folder whose store holds this cell under another key."""
+    from dtguided.experiments.store import STORE_NAME, Store, StoreError
+
+    if not (folder / STORE_NAME).exists():
+        return
+    try:
+        with Store(folder, read_only=True) as store:
+            taken = store.holds_another(key)
+    except StoreError as error:
+        raise ValueError(str(error)) from None
+    if taken:
+        raise ValueError(
+            f"{folder / STORE_NAME} already holds {key.name} with other seeds, episodes or "
+            "options; use another --out folder"
+        )
 
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -555,7 +661,9 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     wall = time.perf_counter() - start
     _print_summary(name, cell, args.episodes, wall)
     if args.out is not None:
+        from dtguided.experiments.artifacts import write_agents
         from dtguided.experiments.output import write_run
+        from dtguided.experiments.store import Store
 
         meta = {
             "problem": job.problem,
@@ -566,7 +674,13 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             "config": json.loads(cell.key.config),
         }
         write_run(args.out, cell, meta, wall)
-        print(f"  wrote {args.out / 'episodes.csv'} and {args.out / 'run.json'}")
+        agents = write_agents(args.out, cell)
+        with Store(args.out) as store:
+            store.write_cell(cell, replace=True)
+        print(
+            f"  wrote {args.out / 'episodes.csv'}, {args.out / 'run.json'}, the cell in "
+            f"{store.file} and the networks in {agents}"
+        )
     return 0
 
 
@@ -659,6 +773,8 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     from dtguided.experiments.store import Store, StoreError
 
     try:
+        if args.checkpoints is not None and not args.networks:
+            raise ValueError("--checkpoints keeps networks: it cannot go with --no-networks")
         spec = _grid_spec(args)
         check_output_dir(args.out)
         args.out.mkdir(parents=True, exist_ok=True)
@@ -681,7 +797,15 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     bars = _GridProgress(total)
     try:
         with store:
-            run_grid(spec, store, executor, bars.on_cell, bars.progress)
+            run_grid(
+                spec,
+                store,
+                executor,
+                bars.on_cell,
+                bars.progress,
+                keep_networks=args.networks,
+                checkpoints=args.checkpoints,
+            )
     except (ValueError, StoreError) as error:
         bars.close()
         parser.error(str(error))
@@ -735,6 +859,85 @@ def _migrate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         print(f"{args.dir / STORE_NAME} is already at the current schema; nothing to do")
     else:
         print(f"migrated {args.dir / STORE_NAME} from schema version {before}")
+    return 0
+
+
+def _saved_cells(args: argparse.Namespace):
+    from dtguided.experiments.artifacts import find_agents
+
+    found = find_agents(args.dir, args.problem, args.variant, args.method, args.preset)
+    if not found:
+        raise ValueError(f"no saved agents in {str(args.dir)!r} match the options given")
+    return found
+
+
+def _evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.analysis.statistics import bootstrap_mean
+    from dtguided.experiments.evaluation import evaluate
+    from dtguided.experiments.store import STORE_NAME, Store, StoreError
+
+    try:
+        found = _saved_cells(args)
+        for saved in found:  # every file is checked before anything is played
+            saved.checkpoint_index(args.checkpoint)
+            saved.setting()
+        evaluations = [
+            evaluate(saved, args.episodes, args.greedy, args.guidance_weight, args.checkpoint)
+            for saved in found
+        ]
+    except ValueError as error:
+        parser.error(str(error))
+    policy = (
+        "the method's own policy"
+        if args.guidance_weight is None
+        else (f"the network fused at w = {args.guidance_weight:g}")
+    )
+    action = "greedy" if args.greedy else "sampled"
+    print(
+        f"{args.episodes} fresh episodes per run, {policy}, {action} actions; mean return "
+        "[95% CI over runs]:"
+    )
+    for ev in evaluations:
+        runs = ev.returns.shape[0]
+        print(
+            f"  {ev.saved.name}, episode {ev.checkpoint}, {runs} runs: "
+            f"{bootstrap_mean(ev.returns.mean(axis=1))}"
+        )
+    if not (args.dir / STORE_NAME).is_file():
+        print(f"(no results store in {args.dir}: the returns are not stored)")
+        return 0
+    try:
+        with Store(args.dir) as store:
+            stored = set(store.cells()["cell_hash"])
+            kept = [ev for ev in evaluations if ev.saved.meta["cell"]["hash"] in stored]
+            for ev in kept:
+                store.write_evaluations(ev.frame())
+    except StoreError as error:
+        parser.error(str(error))
+    print(f"wrote {sum(ev.returns.size for ev in kept)} episodes to {args.dir / STORE_NAME}")
+    return 0
+
+
+def _render(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.analysis.animation import agent_episode, captioned, write_gif
+    from dtguided.experiments.artifacts import one_cell
+    from dtguided.experiments.evaluation import episode_keys
+
+    try:
+        if args.out.suffix.lower() != ".gif":
+            raise ValueError(f"--out must name a .gif file, got {str(args.out)!r}")
+        if not args.out.parent.is_dir():
+            raise ValueError(f"no folder {str(args.out.parent)!r} to write {args.out.name} in")
+        saved = one_cell(_saved_cells(args), args.dir)
+        agent = saved.agent(args.run, args.checkpoint, args.guidance_weight)
+        problem = saved.setting()[0]
+        key = episode_keys(args.run, 1)[0]
+        frames, rewards = agent_episode(problem, agent, key, args.greedy)
+    except ValueError as error:
+        parser.error(str(error))
+    title = f"{saved.meta['cell']['method']}, seed {args.run}"
+    write_gif(captioned(frames, rewards, title), args.out, args.fps)
+    print(f"wrote {args.out}: {len(rewards)} steps, return {float(rewards.sum()):.3f}")
     return 0
 
 

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dtguided.algos.checkpoints import Checkpoints, Recorder
 from dtguided.algos.method import Method, Runs, WarmStart
 from dtguided.algos.networks import init_actor_critic
 from dtguided.algos.ppo import LearnerState, PPOConfig, Transition, make_optimizer
@@ -142,11 +143,18 @@ def _reset_where_done(done: jax.Array, ts, env: Env, key: jax.Array, env_params:
     return obs, jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, ts.state)
 
 
+def step_keys(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """A step's keys from the run's key: the run's next key, the action's, the env step's and
+    the reset's."""
+    key, act_key, step_key, reset_key = jax.random.split(key, 4)
+    return key, act_key, step_key, reset_key
+
+
 def env_step(
     state: RunState, env: Env, env_params: Any, method: Method
 ) -> tuple[RunState, Transition]:
     """Act, step the environment, update the belief, log the episode and reset where it ended."""
-    key, act_key, step_key, reset_key = jax.random.split(state.key, 4)
+    key, act_key, step_key, reset_key = step_keys(state.key)
     health, utilities, utility = state.health, None, method.utility
     if utility is not None:
         utilities = utility(state.belief, state.obs, env_params)
@@ -246,6 +254,7 @@ class TrainResult:
     compile_seconds: float
     train_seconds: float
     learners: LearnerState  # each run's final weights and optimiser state, stacked over runs
+    checkpoints: Checkpoints  # each run's network at the kept episode counts (the last: final)
     #: [runs]: env steps of the method's warm start (pretraining, demonstrations), not counted
     #: in the episodes above.
     pretrain_steps: np.ndarray
@@ -264,6 +273,7 @@ class TrainResult:
             wall_times=self.wall_times[index],
             env_steps=self.env_steps[index],
             learners=jax.tree.map(lambda x: x[index], self.learners),
+            checkpoints=self.checkpoints.take(index),
             pretrain_steps=self.pretrain_steps[index],
             notes={name: values[index] for name, values in self.notes.items()},
         )
@@ -339,12 +349,15 @@ def train_from(
     runs: Runs,
     initial: LearnerState | None = None,
     progress: Callable[[int, int], None] | None = None,
+    checkpoint_every: int | None = None,
 ) -> TrainResult:
     """The training program alone: each run from ``initial`` (stacked weights and optimiser
     state) or a fresh init, until it has completed ``runs.episodes`` episodes.
 
     ``progress(done, total)`` is called between iterations with the episodes completed by the
     slowest run. Finished runs are frozen, and dropped from the batch once half of it is done.
+    Each run's final network is kept, and with ``checkpoint_every`` K its network every K
+    episodes (``algos.checkpoints``); keeping them changes no number.
     """
     env, method, seeds, episodes = runs.env, runs.method, runs.seeds, runs.episodes
     if method.utility is not None:
@@ -359,13 +372,17 @@ def train_from(
     programs: dict[int, Any] = {}
     clock = _Clock(len(seeds), episodes)
     counts = np.zeros(len(seeds), dtype=np.int64)
+    recorder = Recorder(len(seeds), episodes, checkpoint_every)
+    recorder.keep(slots, counts - 1, counts, state)
     while counts.min() < episodes:
         if len(slots) not in programs:
             programs[len(slots)], seconds = compile_iteration(env, method, state, params)
             clock.compile_seconds += seconds
         state = programs[len(slots)](state, params)
         _check_health(state.health, [seeds[run] for run in slots], method)
+        before = counts.copy()
         counts[slots] = np.minimum(np.asarray(state.log.count), episodes)
+        recorder.keep(slots, before, counts, state)
         clock.stamp(slots, counts)
         if progress is not None:
             progress(int(counts.min()), episodes)
@@ -388,11 +405,16 @@ def train_from(
         compile_seconds=clock.compile_seconds,
         train_seconds=clock.elapsed(),
         learners=everything.learner,
+        checkpoints=recorder.kept,
         pretrain_steps=np.zeros(len(seeds), dtype=np.int64),
     )
 
 
-def train(runs: Runs, progress: Callable[[int, int], None] | None = None) -> TrainResult:
+def train(
+    runs: Runs,
+    progress: Callable[[int, int], None] | None = None,
+    checkpoint_every: int | None = None,
+) -> TrainResult:
     """Train ``runs``: the method's warm start (if it has one), then the counted episodes.
 
     Only the episodes after the warm start are in the result's records; the warm start's
@@ -400,8 +422,8 @@ def train(runs: Runs, progress: Callable[[int, int], None] | None = None) -> Tra
     """
     warm: WarmStart | None = runs.method.warm_start(runs)
     if warm is None:
-        return train_from(runs, progress=progress)
-    result = train_from(runs, warm.learners, progress)
+        return train_from(runs, progress=progress, checkpoint_every=checkpoint_every)
+    result = train_from(runs, warm.learners, progress, checkpoint_every)
     return replace(
         result,
         pretrain_steps=np.asarray(warm.steps, dtype=np.int64),

@@ -29,6 +29,7 @@ from rliable import library as rly
 from rliable import metrics
 
 from dtguided.analysis import figures, paper_values
+from dtguided.analysis.cold_start import cold_start_figure
 from dtguided.analysis.results import (
     Cell,
     as_variant,
@@ -615,8 +616,22 @@ def build(store: Store, folder: Path) -> list[Section]:
         sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
         extra = (_claims_section(cells, preset), _rliable_section(cells, preset, folder))
         sections += [s for s in extra if s is not None]
+    cold = _cold_start_section(cells, cell_table, folder)
+    sections += [cold] if cold is not None else []
     sections.append(_cost_section(cell_table))
     return sections
+
+
+def _cold_start_section(cells: list[Cell], cell_table: pd.DataFrame, folder: Path):
+    configs = {
+        (row.problem, as_variant(row.variant), row.method, row.preset): row.config
+        for row in cell_table.itertuples()
+    }
+    figure = cold_start_figure(cells, configs, folder)
+    if figure is None:
+        return None
+    caption, path = figure
+    return Section("The cold start, seen", [caption], figures=[path])
 
 
 def to_markdown(sections: list[Section]) -> str:

@@ -15,7 +15,8 @@ import numpy as np
 from gymnasium import spaces
 
 from dtguided.envs.cartpole import CartPole
-from dtguided.envs.maze import MOVES, Maze
+from dtguided.envs.maze import Maze
+from dtguided.envs.pictures import cartpole_picture, maze_picture
 
 _jit_cache: dict[Any, Any] = {}
 
@@ -96,22 +97,11 @@ class CartPoleEnv(_JaxGym):
             line = ["-"] * width
             line[min(max(cart, 0), width - 1)] = "#"
             return f"{''.join(line)}  x={x:+.3f} theta={np.degrees(theta):+.1f} deg"
-        frame = np.full((200, 300, 3), 255, dtype=np.uint8)
-        frame[150:152] = 0  # the track
-        cx = round(150 + x / 2.4 * 140)
-        frame[140:150, max(cx - 15, 0) : min(cx + 15, 300)] = (40, 40, 40)
-        for t in np.linspace(0, 1, 200):
-            px = round(cx + t * 100 * np.sin(theta))
-            py = round(140 - t * 100 * np.cos(theta))
-            if 0 <= px < 300 and 0 <= py < 200:
-                frame[max(py - 1, 0) : py + 2, max(px - 1, 0) : px + 2] = (200, 120, 60)
-        return frame
+        return cartpole_picture(x, theta)
 
 
 class MazeEnv(_JaxGym):
     """``dtguided/Maze-v0``: the m x m maze of ``maze_seed`` (gym-maze's rules)."""
-
-    CELL = 24
 
     def __init__(self, size: int = 5, maze_seed: int = 0, render_mode: str | None = None):
         env = Maze(size)
@@ -127,7 +117,7 @@ class MazeEnv(_JaxGym):
         x, y = (int(v) for v in np.asarray(self._state.pos))
         if self.render_mode == "ansi":
             return self._text(openings, x, y)
-        return self._picture(openings, x, y)
+        return maze_picture(openings, self.size, (x, y))
 
     def _text(self, openings: np.ndarray, ax: int, ay: int) -> str:
         m = self.size
@@ -140,21 +130,3 @@ class MazeEnv(_JaxGym):
                 floor += ("  " if openings[y, x, 1] else "--") + "+"
             rows += [cells, floor]
         return "\n".join(rows)
-
-    def _picture(self, openings: np.ndarray, ax: int, ay: int) -> np.ndarray:
-        c, m = self.CELL, self.size
-        frame = np.full((m * c + 1, m * c + 1, 3), 255, dtype=np.uint8)
-        frame[(m - 1) * c + 3 : m * c - 2, (m - 1) * c + 3 : m * c - 2] = (60, 180, 75)  # exit
-        frame[ay * c + 6 : ay * c + c - 5, ax * c + 6 : ax * c + c - 5] = (30, 90, 200)  # agent
-        for y in range(m):
-            for x in range(m):
-                for a, (dx, dy) in enumerate(MOVES):
-                    if openings[y, x, a]:
-                        continue
-                    if dx == 0:  # a wall on the north or south side
-                        row = y * c if dy < 0 else (y + 1) * c
-                        frame[row, x * c : (x + 1) * c + 1] = 0
-                    else:
-                        col = x * c if dx < 0 else (x + 1) * c
-                        frame[y * c : (y + 1) * c + 1, col] = 0
-        return frame

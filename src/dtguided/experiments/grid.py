@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 
 from dtguided.algos.method import get_method, method_names
 from dtguided.algos.presets import check_preset
+from dtguided.experiments.artifacts import write_agents
 from dtguided.experiments.executors import Executor, InProcessExecutor
 from dtguided.experiments.jobs import (
     Job,
@@ -184,6 +185,8 @@ def run_grid(
     executor: Executor | None = None,
     on_cell: Callable[[CellKey, bool], None] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    keep_networks: bool = True,
+    checkpoints: int | None = None,
 ) -> None:
     """Run every cell of ``spec`` not yet in ``store``; only this process writes the store.
 
@@ -191,6 +194,8 @@ def run_grid(
     cell is written, in one transaction, once all its chunks are back. ``on_cell(key, ran)``
     is called once per cell (``ran`` False when it was already stored), right after a ran cell
     is committed; ``progress(label, episodes_done, episodes)`` reports the chunks in flight.
+    With ``keep_networks``, each cell's runs' networks (final, and every ``checkpoints``
+    episodes) are written to the agents file beside the store before the cell is committed.
     """
     todo, done = plan(spec, store)
     for key in done:
@@ -200,12 +205,14 @@ def run_grid(
     pieces = [
         (costs[job] * len(piece.seeds) / len(job.seeds), piece)
         for job in todo
-        for piece in chunks(job)
+        for piece in chunks(replace(job, checkpoints=checkpoints))
     ]
     pieces = [piece for _, piece in sorted(pieces, key=lambda p: p[0], reverse=True)]
     collect = CellCollector(todo)
     for cells in (executor or InProcessExecutor()).run(pieces, progress):
         for cell in collect.add(cells):
+            if keep_networks:
+                write_agents(store.file.parent, cell)
             store.write_cell(cell)
             if on_cell is not None:
                 on_cell(cell.key, True)

@@ -17,11 +17,12 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from typing import Any
 
 import numpy as np
 
+from dtguided.algos.checkpoints import join
 from dtguided.algos.method import Method, Runs, configure
 from dtguided.algos.train import train
 from dtguided.envs.base import Env
@@ -54,6 +55,9 @@ class Job:
     #: Fields of the method changed from the preset's configuration (a utility by its name):
     #: ``dtguided train``'s options.
     options: tuple[tuple[str, Any], ...] = ()
+    #: Keep each run's network every this many episodes (None: the final one only); not part
+    #: of a cell's key (it changes no number).
+    checkpoints: int | None = None
 
     @property
     def name(self) -> str:
@@ -107,6 +111,7 @@ def merge_cells(parts: Sequence[CellData]) -> CellData:
         compile_seconds=sum(part.compile_seconds for part in parts),
         pretrain_seconds=sum(part.pretrain_seconds for part in parts),
         notes={name: np.concatenate([part.notes[name] for part in parts]) for name in first.notes},
+        checkpoints=None if first.checkpoints is None else join([p.checkpoints for p in parts]),
     )
 
 
@@ -132,13 +137,29 @@ def job_runs(job: Job) -> Runs:
     return problem.runs(method, job.seeds, job.episodes, job.pending, env)
 
 
+def origin(job: Job) -> dict:
+    """What rebuilds a job's method and env beside a cell's key, as JSON-able data: the
+    env's variants, the options (a dataclass value, such as a prior, as its fields) and the
+    plugins (``experiments.artifacts``)."""
+    return {
+        "variants": list(job.variants),
+        "options": [[name, _plain(value)] for name, value in job.options],
+        "plugins": list(job.plugins),
+    }
+
+
+def _plain(value: Any) -> Any:
+    return {f.name: getattr(value, f.name) for f in fields(value)} if is_dataclass(value) else value
+
+
 def execute(job: Job, progress: Callable[[str, int, int], None] | None = None) -> list[CellData]:
     """Train the job's pending cells in one program; each cell's share of the wall time is in
-    proportion to its env steps."""
+    proportion to its env steps. Each cell keeps its runs' final networks (and every
+    ``job.checkpoints`` episodes)."""
     runs = job_runs(job)
     report = None if progress is None else (lambda d, t: progress(job.label, d, t))
     start = time.perf_counter()
-    result = train(runs, report)
+    result = train(runs, report, job.checkpoints)
     wall = time.perf_counter() - start
     total_steps = max(int(result.env_steps.sum()), 1)
     n = len(job.seeds)
@@ -161,6 +182,8 @@ def execute(job: Job, progress: Callable[[str, int, int], None] | None = None) -
                 result.pretrain_seconds * share,
                 versions(),
                 part.notes,
+                part.checkpoints,
+                origin(job),
             )
         )
     return cells

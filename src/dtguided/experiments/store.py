@@ -21,6 +21,8 @@ import duckdb
 import numpy as np
 import pandas as pd
 
+from dtguided.algos.checkpoints import Checkpoints
+
 SCHEMA_VERSION = 2
 STORE_NAME = "results.duckdb"
 
@@ -40,6 +42,16 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS episodes (
     run_id VARCHAR, episode INTEGER, "return" DOUBLE, length INTEGER, guidance_weight DOUBLE,
     end_step BIGINT, wall_time DOUBLE
+);
+"""
+
+#: Saved agents evaluated apart from training (``dtguided evaluate``): an addition to schema 2,
+#: created in any store opened for writing. ``guidance_weight`` NULL: the method's own policy.
+_EVALUATIONS = """
+CREATE TABLE IF NOT EXISTS evaluations (
+    run_id VARCHAR, checkpoint INTEGER, guidance_weight DOUBLE, greedy BOOLEAN,
+    episode INTEGER, "return" DOUBLE, length INTEGER,
+    created_at TIMESTAMP DEFAULT current_timestamp
 );
 """
 
@@ -118,6 +130,10 @@ class CellData:
     pretrain_seconds: float
     versions: dict
     notes: dict[str, np.ndarray] = field(default_factory=dict)  # per-run values, e.g. agreement
+    #: Each run's network at its checkpoints (``algos.checkpoints``), for the agents file.
+    checkpoints: Checkpoints | None = None
+    #: What rebuilds the cell's method and env from its key (``jobs.origin``).
+    origin: dict = field(default_factory=dict)
 
     def run_notes(self) -> list[str | None]:
         """Each run's notes as JSON (NaN as null), or None where there are none."""
@@ -189,6 +205,8 @@ class Store:
                 [str(SCHEMA_VERSION)],
             )
         self._check_version(read_only)
+        if not read_only:
+            self.con.execute(_EVALUATIONS)
 
     def _connect(self, read_only: bool) -> duckdb.DuckDBPyConnection:
         try:
@@ -271,12 +289,15 @@ class Store:
         ).fetchone()
         return row is not None
 
-    def write_cell(self, data: CellData) -> None:
-        """The cell's row, its runs and their episodes, in one transaction."""
+    def write_cell(self, data: CellData, replace: bool = False) -> None:
+        """The cell's row, its runs and their episodes, in one transaction (``replace``: in
+        place of a stored cell of the same key, as a repeated ``dtguided train`` does)."""
         runs = _runs_frame(data)
         episodes = _episodes_frame(data, runs["run_id"].to_numpy())
         self.con.begin()
         try:
+            if replace:
+                self._delete_cell(data.key.hash)
             self.con.register("runs_frame", runs)
             self.con.register("episodes_frame", episodes)
             self.con.execute("INSERT INTO runs BY NAME SELECT * FROM runs_frame")
@@ -308,6 +329,45 @@ class Store:
         finally:
             self.con.unregister("runs_frame")
             self.con.unregister("episodes_frame")
+
+    def _delete_cell(self, cell_hash: str) -> None:
+        runs = "SELECT run_id FROM runs WHERE cell_hash = ?"
+        for table in ("episodes", "evaluations"):
+            self.con.execute(f"DELETE FROM {table} WHERE run_id IN ({runs})", [cell_hash])
+        self.con.execute("DELETE FROM runs WHERE cell_hash = ?", [cell_hash])
+        self.con.execute("DELETE FROM cells WHERE cell_hash = ?", [cell_hash])
+
+    def write_evaluations(self, frame: pd.DataFrame) -> None:
+        """Evaluated episodes (the ``evaluations`` columns), in place of any stored for the
+        same run, checkpoint, guidance weight and greedy flag; in one transaction."""
+        self.con.begin()
+        try:
+            self.con.register("evaluations_frame", frame)
+            self.con.execute(
+                "DELETE FROM evaluations e WHERE EXISTS (SELECT 1 FROM evaluations_frame f "
+                "WHERE f.run_id = e.run_id AND f.checkpoint = e.checkpoint AND f.greedy = "
+                "e.greedy AND f.guidance_weight IS NOT DISTINCT FROM e.guidance_weight)"
+            )
+            self.con.execute("INSERT INTO evaluations BY NAME SELECT * FROM evaluations_frame")
+            self.con.commit()
+        except BaseException:
+            self.con.rollback()
+            raise
+        finally:
+            self.con.unregister("evaluations_frame")
+
+    def evaluations(self) -> pd.DataFrame:
+        """Every evaluated episode with its run's problem, variant, method, preset and seed
+        (empty where nothing was evaluated, or in a store no ``evaluate`` has opened)."""
+        tables = {row[0] for row in self.con.execute("SHOW TABLES").fetchall()}
+        if "evaluations" not in tables:
+            return pd.DataFrame()
+        return self.con.execute(
+            "SELECT r.problem, r.variant, r.method, r.preset, r.seed, v.checkpoint, "
+            'v.guidance_weight, v.greedy, v.episode, v."return", v.length FROM evaluations v '
+            "JOIN runs r USING (run_id) ORDER BY r.problem, r.variant, r.method, r.preset, "
+            "r.seed, v.checkpoint, v.episode"
+        ).df()
 
     def episodes(self) -> pd.DataFrame:
         """Every episode joined with its run's problem, variant, method, preset and seed."""

@@ -22,7 +22,8 @@ from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import check_preset
 from dtguided.algos.train import TrainingError, train_from
 from dtguided.cache import cache_dir
-from dtguided.envs.cartpole import CartPole, CartPoleParams
+from dtguided.envs.cartpole import CartPole, CartPoleParams, CartPoleState
+from dtguided.envs.pictures import cartpole_picture
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility, stateless
 from dtguided.problems.problem import Problem, register_problem
@@ -135,6 +136,13 @@ class CartPoleProblem(Problem):
         if check_preset(preset) == "original-code":
             return Knowledge(cartpole_utility, dt_action="argmax")  # a min-max normalised U
         return Knowledge(cartpole_utility)
+
+    def draw(
+        self, env: CartPole, env_params: CartPoleParams, states: CartPoleState
+    ) -> list[np.ndarray]:
+        """The cart on its track and the pole."""
+        del env, env_params
+        return [cartpole_picture(x, theta) for x, _, theta, _ in np.asarray(states.physics)]
 
     def expert(self, env: CartPole, ppo: PPOConfig) -> Expert:
         params = env.default_params()

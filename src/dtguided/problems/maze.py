@@ -8,11 +8,13 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from dtguided.algos.imitation import Expert
 from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import check_preset
-from dtguided.envs.maze import MAX_MAZE_SIZE, MOVES, Maze, MazeParams
+from dtguided.envs.maze import MAX_MAZE_SIZE, MOVES, Maze, MazeParams, MazeState
+from dtguided.envs.pictures import maze_picture
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
@@ -193,6 +195,13 @@ class MazeProblem(Problem):
     def expert(self, env: Maze, ppo: PPOConfig) -> Expert:
         del ppo
         return Expert(shortest_path_utility(), env.max_size**2)
+
+    def draw(self, env: Maze, env_params: MazeParams, states: MazeState) -> list[np.ndarray]:
+        """The maze with its walls, the exit, the cells visited so far and the agent."""
+        del env
+        openings, size = np.asarray(env_params.openings), int(env_params.size)
+        cells = [tuple(int(v) for v in pos) for pos in np.asarray(states.pos)]
+        return [maze_picture(openings, size, cell, cells[:t]) for t, cell in enumerate(cells)]
 
     def pretrain_variant(self, variant: int | None) -> int | None:
         return PRETRAIN_SIZE if variant is not None and variant >= PRETRAIN_SIZE else None

@@ -12,6 +12,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
+import numpy as np
+
 from dtguided.algos.method import Method, Runs
 from dtguided.envs.base import Env
 from dtguided.guidance.corruption import corrupt, parse
@@ -119,6 +121,13 @@ class Problem:
         """TL PPO's source task for ``variant`` (None: nothing to transfer from)."""
         del variant
         return None
+
+    def draw(self, env: Env, env_params: Any, states: Any) -> list[np.ndarray]:
+        """RGB pictures (``uint8 [H, W, 3]``) of one episode's states, a pytree of NumPy
+        arrays with a leading time axis (``dtguided render``); ValueError where the problem
+        has none."""
+        del env, env_params, states
+        raise ValueError(f"problem {self.name!r} has no pictures to render")
 
     def check_variant(self, variant: int | None) -> int | None:
         """The variant to use: ``variant`` checked, or None for a problem without variants."""
