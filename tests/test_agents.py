@@ -21,6 +21,7 @@ from dtguided.experiments.artifacts import find_agents, read_agents, write_agent
 from dtguided.experiments.evaluation import episode_keys, evaluate
 from dtguided.experiments.jobs import Job, execute, job_runs
 from dtguided.experiments.store import Store
+from dtguided.guidance.priors import Prior
 from dtguided.problems.problem import get_problem
 
 JOB = Job("maze", "dt-ppo", "paper", (3,), (3,), (0, 1), 6, checkpoints=3)
@@ -259,3 +260,21 @@ def test_train_evaluate_render_from_the_command_line(tmp_path, capsys):
     assert saved.seeds == (0, 1)
     agent = dtguided.load_agent(out, seed=1, checkpoint=2)
     assert agent.seed == 1 and agent.act(np.array([0, 0]), jax.random.key(0)) in range(4)
+
+
+def test_options_and_a_per_run_belief_survive_the_file(tmp_path):
+    """A corrupted utility (its belief holds PRNG keys) and a prior option (a dataclass) are
+    rebuilt from the file: the agent uses the run's own belief and the option's prior."""
+    options = (("utility", "maze-euclidean/shuffled@0.5"), ("prior", Prior("softmax", 1.0)))
+    job = Job("maze", "dt-ppo", "paper", (3,), (3,), (0, 1), 2, options=options)
+    (cell,) = execute(job)
+    agents = read_agents(write_agents(tmp_path, cell))
+    *_, method = agents.setting()
+    assert method.prior == Prior("softmax", 1.0) and method.utility.name.endswith("@0.5")
+    agent = agents.agent(1)
+    own = method.utility.run_belief(agent.env_params, 1)
+    for saved, fresh in zip(jax.tree.leaves(agent.belief), jax.tree.leaves(own), strict=True):
+        if jax.dtypes.issubdtype(fresh.dtype, jax.dtypes.prng_key):
+            saved, fresh = jax.random.key_data(saved), jax.random.key_data(fresh)
+        np.testing.assert_array_equal(np.asarray(saved), np.asarray(fresh))
+    assert evaluate(agents, 2).returns.shape == (2, 2)

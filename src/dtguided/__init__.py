@@ -5,7 +5,9 @@ Importing it registers the Gymnasium environments ``dtguided/CartPole-v0`` and
 ``dtguided.load_agent(folder, seed)`` loads a saved agent (``experiments.artifacts``).
 """
 
-__version__ = "0.1.0"
+from dtguided.version import __version__
+
+__all__ = ["__version__", "load_agent"]
 
 
 def _register() -> None:

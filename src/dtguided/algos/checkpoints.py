@@ -59,6 +59,25 @@ class Checkpoints:
         return params, *clock, [leaf[run, checkpoint] for leaf in self.beliefs]
 
 
+def host(leaf: jax.Array) -> np.ndarray:
+    """A leaf as a NumPy array; a typed PRNG key (a corruption's draws) as its key data."""
+    if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+        leaf = jax.random.key_data(leaf)
+    return np.asarray(leaf)
+
+
+def restore(template: Any, leaves: Sequence[np.ndarray]) -> Any:
+    """A belief of ``template``'s structure from :func:`host`'s leaves (keys wrapped again)."""
+
+    def like(old: jax.Array, new: np.ndarray) -> jax.Array:
+        if jax.dtypes.issubdtype(old.dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(new, impl=jax.random.key_impl(old))
+        return jax.numpy.asarray(new)
+
+    treedef = jax.tree.structure(template)
+    return jax.tree.unflatten(treedef, map(like, jax.tree.leaves(template), leaves))
+
+
 def join(parts: Sequence[Checkpoints]) -> Checkpoints:
     """The runs of several batches (the same checkpoint episodes), in order."""
     return Checkpoints(
@@ -103,7 +122,7 @@ class Recorder:
         if len(rows) == 0:
             return
         params = jax.tree.map(lambda x: np.asarray(x[rows]), state.learner.params)
-        beliefs = [np.asarray(leaf[rows]) for leaf in jax.tree.leaves(state.belief)]
+        beliefs = [host(leaf[rows]) for leaf in jax.tree.leaves(state.belief)]
         if self.kept is None:
             self.kept = self._allocate(params, beliefs)
         env_steps, minibatches = np.asarray(state.env_steps), np.asarray(state.minibatches)

@@ -27,11 +27,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from dtguided.algos.acting import Agent, Policy
-from dtguided.algos.checkpoints import Checkpoints
+from dtguided.algos.checkpoints import Checkpoints, restore
 from dtguided.algos.method import configure
 from dtguided.experiments.store import STORE_NAME, CellData
 
@@ -67,8 +66,6 @@ def _unflatten(arrays: dict[str, np.ndarray]) -> dict:
 
 def write_agents(folder: Path, cell: CellData) -> Path:
     """Write ``cell``'s checkpoints to ``folder/agents/<hash>.npz`` (whole or not at all)."""
-    import dtguided
-
     key = cell.key
     meta = {
         "format": FORMAT,
@@ -84,7 +81,7 @@ def write_agents(folder: Path, cell: CellData) -> Path:
             "config": json.loads(key.config),
         },
         **cell.origin,
-        "dtguided": dtguided.__version__,
+        "versions": cell.versions,
     }
     path = agents_file(folder, key.hash)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -162,7 +159,7 @@ class SavedAgents:
             env_params = problem.params(env, cell["variant"], seed)
             belief = () if policy.utility is None else policy.utility.run_belief(env_params, seed)
             if policy.utility is method.utility and leaves:  # the belief the run had learned
-                belief = jax.tree.unflatten(jax.tree.structure(belief), leaves)
+                belief = restore(belief, leaves)
             agents.append(
                 Agent(policy, env, env_params, params, seed, env_steps, minibatches, belief)
             )

@@ -13,8 +13,8 @@ from typing import Any
 import jax
 import numpy as np
 
-import dtguided
 from dtguided.experiments.store import CellData
+from dtguided.version import __version__
 
 EPISODE_COLUMNS = (
     "seed",
@@ -49,7 +49,7 @@ def check_output_dir(path: Path) -> None:
 
 def versions() -> dict[str, str]:
     return {
-        "dtguided": dtguided.__version__,
+        "dtguided": __version__,
         "jax": jax.__version__,
         "numpy": np.__version__,
         "python": platform.python_version(),

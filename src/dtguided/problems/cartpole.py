@@ -13,7 +13,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import dtguided
 from dtguided.algos.imitation import Expert, demonstrate
 from dtguided.algos.method import Runs
 from dtguided.algos.methods.ppo import PPO
@@ -27,6 +26,7 @@ from dtguided.envs.pictures import cartpole_picture
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility, stateless
 from dtguided.problems.problem import Problem, register_problem
+from dtguided.version import __version__
 
 #: The paper's normaliser of the pole angle: the failure threshold of 12 degrees in radians.
 POLE_ANGLE_SCALE = 0.209
@@ -98,7 +98,7 @@ def cartpole_expert(env: CartPole, config: PPOConfig) -> Params:
         "env": params._asdict(),
         "seeds": EXPERT_SEEDS,
         "episodes": EXPERT_EPISODES,
-        "version": dtguided.__version__,
+        "version": __version__,
     }
     digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
     path = cache_dir() / "experts" / f"cartpole-{digest}.npz"
