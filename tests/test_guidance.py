@@ -187,3 +187,56 @@ def test_check_utility_names_the_bad_utility():
     nan = stateless(lambda obs, params: jnp.full(2, jnp.nan), "nan-utility")
     with pytest.raises(ValueError, match="'nan-utility' returned non-finite"):
         check_utility(nan, jnp.zeros(4), None, 2)
+
+
+def test_decisiveness_by_hand():
+    """1 - H(p)/log|A|: 0 for a tie, about 1 for one action, a hand-computed value between."""
+    from dtguided.guidance.schedules import decisiveness
+
+    assert float(decisiveness(jnp.log(jnp.full(4, 0.25)))[0]) == pytest.approx(0.0, abs=1e-6)
+    p = jnp.array([0.7, 0.1, 0.1, 0.1])
+    entropy = -(0.7 * np.log(0.7) + 3 * 0.1 * np.log(0.1))
+    assert float(decisiveness(jnp.log(p))[0]) == pytest.approx(1 - entropy / np.log(4), rel=1e-5)
+    assert float(decisiveness(jnp.array([0.0, -23.0, -23.0]))[0]) > 0.99
+
+
+def test_the_confidence_schedule_weighs_each_state_by_hand():
+    """DT-guided PPO under --schedule confidence, hand-worked along a trajectory: the guidance
+    term is (1 - t/steps) * decisiveness(s) * log p_DT(.|s); a tie adds nothing."""
+    from dtguided.algos.methods.dt_ppo import DTGuidedPPO
+    from dtguided.guidance.priors import Prior
+    from dtguided.guidance.schedules import GuidanceSchedule
+    from dtguided.guidance.utilities import stateless
+
+    utility = stateless(lambda obs, params: jnp.zeros(2), name="zeros")
+    method = DTGuidedPPO(utility, Prior("softmax", 0.5), GuidanceSchedule("confidence", 1000))
+    from dtguided.algos.networks import init_actor_critic
+
+    params = init_actor_critic(0, 2, 2)
+    for step, utilities in [
+        (0, [1.0, 0.0]),
+        (250, [0.5, 0.5]),
+        (500, [0.0, 2.0]),
+        (1200, [1.0, 0.0]),
+    ]:
+        u = jnp.array(utilities)
+        decision = method.decide(params, jnp.zeros(2), u, jnp.int32(step), jnp.int32(0), 0)
+        log_p = np.log(np.exp(2 * np.array(utilities)) / np.exp(2 * np.array(utilities)).sum())
+        p = np.exp(log_p)
+        confidence = 1 + (p * log_p).sum() / np.log(2)
+        w = max(1 - step / 1000, 0.0)
+        np.testing.assert_allclose(decision.guidance, w * confidence * log_p, rtol=1e-5, atol=1e-7)
+        assert float(decision.weight) == pytest.approx(w)
+
+
+def test_a_per_state_schedule_is_refused_where_w_is_not_a_prior_weight():
+    from dataclasses import replace
+
+    from dtguided.algos import configure
+    from dtguided.guidance.schedules import GuidanceSchedule
+    from dtguided.problems import get_problem
+
+    for name in ("kl-ppo", "jsrl-ppo"):
+        method = configure(name, get_problem("cartpole"), "paper")
+        with pytest.raises(ValueError, match="weighs a fused prior per state"):
+            replace(method, schedule=GuidanceSchedule("confidence"))

@@ -167,6 +167,7 @@ def _add_checkpoints_option(command) -> None:
 
 def _add_guidance_options(train) -> None:
     from dtguided.guidance.corruption import CORRUPTIONS
+    from dtguided.guidance.schedules import SCHEDULES
 
     train.add_argument(
         "--utility",
@@ -196,8 +197,10 @@ def _add_guidance_options(train) -> None:
     )
     train.add_argument(
         "--schedule",
-        choices=("linear", "exponential", "constant", "per-call"),
-        help="guidance weight schedule (preset: linear; original-code: per-call)",
+        choices=SCHEDULES,
+        help="guidance weight schedule (preset: linear; original-code: per-call); "
+        "confidence: linear, times per state the utility's decisiveness 1 - H(p_DT)/log|A| "
+        "(dt-ppo; docs/robustness.md)",
     )
     train.add_argument(
         "--decay-steps",

@@ -19,20 +19,20 @@ class GuidanceSchedule:
     ``constant``: ``value`` throughout.
     ``per-call``: the authors' code, ``1 - decrement`` per action selection and per PPO
     minibatch, so it counts both environment steps and minibatches done.
+    ``confidence``: ``linear``'s w, and per state the utility's decisiveness
+    (:func:`decisiveness`) on top, so that ties and flat utilities do not steer; a method that
+    fuses the prior applies it (:attr:`per_state`), ``weight`` is the part in time.
     """
 
-    kind: Literal["linear", "exponential", "constant", "per-call"] = "linear"
+    kind: Literal["linear", "exponential", "constant", "per-call", "confidence"] = "linear"
     steps: int = 10_000
     value: float = 1.0
     decrement: float = 1e-4
 
     def __post_init__(self) -> None:
-        if self.kind not in ("linear", "exponential", "constant", "per-call"):
-            raise ValueError(
-                f"unknown schedule {self.kind!r}; "
-                "expected linear, exponential, constant or per-call"
-            )
-        if self.kind in ("linear", "exponential") and not self.steps > 0:
+        if self.kind not in SCHEDULES:
+            raise ValueError(f"unknown schedule {self.kind!r}; expected {', '.join(SCHEDULES)}")
+        if self.kind in ("linear", "exponential", "confidence") and not self.steps > 0:
             raise ValueError(f"schedule length must be > 0 steps, got {self.steps}")
         if not 0 <= self.value <= 1:
             raise ValueError(f"a constant guidance weight must be in [0, 1], got {self.value}")
@@ -46,7 +46,7 @@ class GuidanceSchedule:
         """
         xp = jnp if isinstance(env_steps, jax.Array) else np
         t = xp.asarray(env_steps, dtype=xp.float32)
-        if self.kind == "linear":
+        if self.kind in ("linear", "confidence"):
             w = 1.0 - t / self.steps
         elif self.kind == "exponential":
             w = 0.5 ** (t / self.steps)
@@ -55,6 +55,22 @@ class GuidanceSchedule:
         else:
             w = 1.0 - self.decrement * (t + xp.asarray(minibatches, dtype=xp.float32))
         return xp.clip(w, 0.0, 1.0).astype(xp.float32)
+
+    @property
+    def per_state(self) -> bool:
+        """Whether the weight also depends on the state (:func:`decisiveness`)."""
+        return self.kind == "confidence"
+
+
+SCHEDULES = ("linear", "exponential", "constant", "per-call", "confidence")
+
+
+def decisiveness(log_prior):
+    """``1 - H(p_DT(.|s)) / log |A|`` over the last axis: 1 where the utility names one
+    action, 0 where it ties them all. ``log_prior`` is renormalised first (it is floored)."""
+    log_p = jax.nn.log_softmax(log_prior, axis=-1)
+    entropy = -jnp.sum(jnp.exp(log_p) * log_p, axis=-1, keepdims=True)
+    return jnp.clip(1.0 - entropy / jnp.log(log_prior.shape[-1]), 0.0, 1.0)
 
 
 def linear(steps: int = 10_000) -> GuidanceSchedule:
@@ -71,3 +87,13 @@ def constant(value: float) -> GuidanceSchedule:
 
 def per_call(decrement: float = 1e-4) -> GuidanceSchedule:
     return GuidanceSchedule("per-call", decrement=decrement)
+
+
+def refuse_per_state(method) -> None:
+    """Refuse, in a method's ``__post_init__``, a per-state schedule for a method whose
+    weight is not a weight on a fused prior (JSRL's horizon, KL PPO's penalty)."""
+    if method.schedule.per_state:
+        raise ValueError(
+            f"schedule {method.schedule.kind!r} weighs a fused prior per state; "
+            f"{method.name} uses w otherwise (dt-ppo has it)"
+        )

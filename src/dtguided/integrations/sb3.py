@@ -96,6 +96,10 @@ class Guide:
     distillation_target: str = "collected"
 
     def __post_init__(self) -> None:
+        if self.schedule.per_state:
+            raise ValueError(
+                f"schedule {self.schedule.kind!r} is the JAX engine's only (dtguided train)"
+            )
         if self.update_guidance not in ("stored", "current"):
             raise ValueError(
                 f"update_guidance {self.update_guidance!r} is not available with SB3; "

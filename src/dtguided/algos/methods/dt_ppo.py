@@ -33,7 +33,7 @@ from dtguided.algos.ppo import DISTILLATION_TARGETS, Batch, PPOConfig, update
 from dtguided.algos.presets import check_preset, learner_ppo
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
-from dtguided.guidance.schedules import GuidanceSchedule, linear, per_call
+from dtguided.guidance.schedules import GuidanceSchedule, decisiveness, linear, per_call
 from dtguided.guidance.utilities import Utility
 
 
@@ -76,6 +76,8 @@ class DTGuidedPPO(Method):
     def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
         weight = self.schedule.weight(env_steps, minibatches)
         log_prior = self.prior.log_prob(utilities)
+        if self.schedule.per_state:  # w(s) = w * decisiveness(s), kept with the prior term
+            log_prior = decisiveness(log_prior) * log_prior
         guidance = guidance_term(weight, log_prior)
         stored = guidance if self.update_guidance == "stored" else log_prior
         return Decision(fuse(actor_logits(params, obs), guidance), stored, weight)

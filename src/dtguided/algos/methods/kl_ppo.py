@@ -18,7 +18,7 @@ from dtguided.algos.methods.ppo import PPO, network_decision
 from dtguided.algos.ppo import PPOConfig, update
 from dtguided.algos.presets import learner_ppo
 from dtguided.guidance.priors import Prior
-from dtguided.guidance.schedules import GuidanceSchedule, linear
+from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_per_state
 from dtguided.guidance.utilities import Utility
 
 
@@ -39,6 +39,7 @@ class KLPPO(PPO):
 
     def __post_init__(self) -> None:
         require_utility(self)
+        refuse_per_state(self)
         if self.strength < 0:
             raise ValueError(f"strength must be >= 0, got {self.strength}")
 
