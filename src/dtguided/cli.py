@@ -234,6 +234,12 @@ def _add_guidance_options(train) -> None:
         "fused policy rebuilt at every minibatch (sharpens toward the prior's argmax)",
     )
     train.add_argument(
+        "--fusion",
+        choices=("epsilon", "boltzmann"),
+        help="DT-guided DQN: exploratory actions drawn from w p_DT + (1-w) uniform (epsilon, "
+        "default), or sampling softmax(Q/tau + w log p_DT) (boltzmann; docs/dqn.md)",
+    )
+    train.add_argument(
         "--dt-action",
         choices=("sample", "argmax"),
         help="how the DT agent alone picks actions (preset: sample; original-code cart pole: "
@@ -242,6 +248,8 @@ def _add_guidance_options(train) -> None:
 
 
 def _add_reproduce(commands) -> None:
+    from dtguided.experiments.grid import STUDIES
+
     reproduce = commands.add_parser(
         "reproduce",
         help="run the experiment grid into a results store, then write figures and report",
@@ -258,13 +266,14 @@ def _add_reproduce(commands) -> None:
     )
     reproduce.add_argument(
         "--study",
-        choices=("paper", "beyond", "injection"),
+        choices=STUDIES,
         default="paper",
         help="paper (default): the paper's grid; beyond: DT, PPO and DT-guided PPO on DoorKey, "
         "16x16 and 32x32 mazes and the Gymnax problems (needs dtguided[gymnax]), each with its "
         "own episodes (docs/beyond.md); injection: every way of injecting the utility (PBRS, "
         "HuRL, JSRL, KL, masking, cloning the DT agent, DT guidance) on the paper's problems "
-        "and the beyond study's (docs/injection-study.md)",
+        "and the beyond study's (docs/injection-study.md); dqn: DT, DQN and DT-guided DQN "
+        "(both fusions) on the paper's problems (docs/dqn.md)",
     )
     reproduce.add_argument(
         "--preset",
@@ -504,6 +513,7 @@ _OVERRIDES = {
     "update_guidance": "update_guidance",
     "distillation": "distillation",
     "distillation_target": "distillation_target",
+    "fusion": "fusion",
 }
 
 
@@ -546,7 +556,13 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
             value=schedule.value if args.constant_weight is None else args.constant_weight,
             decrement=schedule.decrement,
         )
-    for option in ("dt_action", "update_guidance", "distillation", "distillation_target"):
+    for option in (
+        "dt_action",
+        "update_guidance",
+        "distillation",
+        "distillation_target",
+        "fusion",
+    ):
         if getattr(args, option) is not None:
             changes[option] = getattr(args, option)
     schedule = changes.get("schedule", getattr(method, "schedule", None))

@@ -12,7 +12,11 @@ role that the generic training program calls (Rejax's shape):
   run's env steps and minibatches so far, as ``decide`` is);
 - :meth:`Method.warm_start`: on the host, before training, what it does first (cloning an
   expert, pretraining on another problem), with what that cost;
-- :meth:`Method.configure`: the method as a preset configures it on a problem.
+- :meth:`Method.configure`: the method as a preset configures it on a problem;
+- :meth:`Method.init_learners`, :attr:`Method.rollout_steps`,
+  :attr:`Method.minibatches_per_update`, :attr:`Method.update_cost`: what it learns with (by
+  default PPO's actor-critic and its optimiser; DQN's Q-network, target and replay buffer) and
+  the shape of an iteration.
 
 A method is registered once (:func:`register_method`) with its name, label and colour; the
 grid, the store, the report and the command line read the registry.
@@ -26,7 +30,15 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
 import jax
 import numpy as np
 
-from dtguided.algos.ppo import Batch, LearnerState, PPOConfig, Transition, rollout_batch, update
+from dtguided.algos.ppo import (
+    Batch,
+    LearnerState,
+    PPOConfig,
+    Transition,
+    init_learners,
+    rollout_batch,
+    update,
+)
 from dtguided.envs.base import Env
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
@@ -103,8 +115,9 @@ class WarmStart:
 class Method:
     """Defaults shared by the methods: a PPO learner that acts from its own logits.
 
-    Subclasses are frozen dataclasses with at least a ``ppo: PPOConfig`` field, and set the
-    class attributes below.
+    Subclasses are frozen dataclasses, and set the class attributes below. The defaults read a
+    ``ppo: PPOConfig`` field; a method with another learner (DQN) overrides the learner's
+    roles instead.
     """
 
     name: ClassVar[str]
@@ -119,6 +132,29 @@ class Method:
     #: Whether :meth:`record` needs the utilities of the step's next observation too (the
     #: training loop then evaluates the utility twice per step).
     looks_ahead: ClassVar[bool] = False
+    #: Whether its network has an actor (``params["actor"]``) whose logits a fixed guidance
+    #: weight can be fused with (``dtguided evaluate --guidance-weight``).
+    has_actor: ClassVar[bool] = True
+
+    def init_learners(self, seeds, env: Env) -> Any:
+        """Each seed's fresh learner, stacked (NumPy init outside jit: no QR in jit); a
+        pytree with the acting network as ``.params``."""
+        return init_learners(seeds, env, self.ppo)
+
+    @property
+    def rollout_steps(self) -> int:
+        """Environment steps collected per iteration, before each update."""
+        return self.ppo.n_steps
+
+    @property
+    def minibatches_per_update(self) -> int:
+        """Minibatch steps of one update (the clock of the per-call schedule)."""
+        return self.ppo.minibatches_per_update
+
+    @property
+    def update_cost(self) -> float:
+        """An update's compute relative to its rollout's, for ordering the grid's jobs."""
+        return self.ppo.n_epochs
 
     def decide(
         self,
@@ -208,15 +244,23 @@ _METHODS: dict[str, type[Method]] = {}
 
 def register_method(method: type[Method]) -> type[Method]:
     """Register a method class under its ``name`` (usable as a class decorator): a frozen
-    dataclass subclassing :class:`Method`, with a ``ppo`` field and its own ``configure``."""
+    dataclass subclassing :class:`Method`, with a ``ppo`` field (or its own learner's roles)
+    and its own ``configure``."""
     for attribute in ("name", "label"):
         if not isinstance(getattr(method, attribute, None), str):
             raise ValueError(f"a method needs a class attribute {attribute!r} (a string)")
     shown = method.name
     if not (isinstance(method, type) and issubclass(method, Method)):
         raise ValueError(f"method {shown!r} must subclass dtguided.algos.Method")
-    if not is_dataclass(method) or "ppo" not in {f.name for f in fields(method)}:
-        raise ValueError(f"method {shown!r} must be a dataclass with a 'ppo' field")
+    own_learner = "init_learners" in vars(method) or any(
+        "init_learners" in vars(k) for k in method.__mro__[1:] if k is not Method
+    )
+    if not is_dataclass(method) or (
+        "ppo" not in {f.name for f in fields(method)} and not own_learner
+    ):
+        raise ValueError(
+            f"method {shown!r} must be a dataclass with a 'ppo' field (or its own init_learners)"
+        )
     for role in ("decide", "configure"):
         owners = (k for k in method.__mro__ if issubclass(k, Method) and k is not Method)
         if not any(role in owner.__dict__ for owner in owners):

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -77,3 +79,8 @@ def over_sequence(network, params: Params, obs: jax.Array) -> jax.Array:
     a set of demonstrations), in chunks of :data:`SEQUENCE_CHUNK`: the activations of a whole
     sequence, ``[runs, T, 64]`` once vmapped, would dominate a large batch's memory."""
     return jax.lax.map(lambda o: network(params, o), obs, batch_size=SEQUENCE_CHUNK)
+
+
+def stack_runs(runs: Sequence[Any]) -> Any:
+    """Stack per-run pytrees along a new leading axis (on the host: one transfer per leaf)."""
+    return jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *runs)

@@ -8,6 +8,7 @@ change. Plain PPO is the same code with that term zero.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -16,7 +17,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dtguided.algos.networks import Params, actor_logits, critic_value, over_sequence
+from dtguided.algos.networks import (
+    Params,
+    actor_logits,
+    critic_value,
+    init_actor_critic,
+    over_sequence,
+    stack_runs,
+)
 from dtguided.guidance.fusion import fuse, guidance_term
 
 
@@ -58,6 +66,13 @@ def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
         optax.clip_by_global_norm(config.max_grad_norm),
         optax.adam(config.learning_rate, eps=config.adam_eps),
     )
+
+
+def init_learners(seeds: Sequence[int], env, config: PPOConfig) -> LearnerState:
+    """Each seed's fresh weights (NumPy init: no QR in jit) and optimiser state, stacked."""
+    obs_dim, actions = env.obs_shape[0], env.num_actions
+    params = stack_runs([init_actor_critic(s, obs_dim, actions, config.hidden) for s in seeds])
+    return LearnerState(params, jax.vmap(make_optimizer(config).init)(params))
 
 
 class Transition(NamedTuple):

@@ -19,8 +19,8 @@ import numpy as np
 
 from dtguided.algos.checkpoints import Checkpoints, Recorder
 from dtguided.algos.method import Method, Runs, WarmStart
-from dtguided.algos.networks import init_actor_critic
-from dtguided.algos.ppo import LearnerState, PPOConfig, Transition, make_optimizer
+from dtguided.algos.networks import stack_runs
+from dtguided.algos.ppo import LearnerState, Transition
 from dtguided.envs.base import Env
 from dtguided.guidance.utilities import check_utility
 
@@ -50,7 +50,7 @@ class TrainingError(RuntimeError):
 
 
 class RunState(NamedTuple):
-    learner: LearnerState
+    learner: Any  # the method's learner (PPO's LearnerState, DQN's DQNState), with .params
     env_state: Any
     obs: jax.Array
     belief: Any
@@ -71,14 +71,6 @@ def _empty_log(episodes: int) -> EpisodeLog:
         jnp.zeros(episodes, jnp.int32),
         jnp.int32(0),
     )
-
-
-def init_learners(seeds: Sequence[int], env: Env, config: PPOConfig) -> LearnerState:
-    """Each seed's fresh weights (NumPy init: no QR in jit) and optimiser state, stacked."""
-    params = stack_runs(
-        [init_actor_critic(s, env.obs_shape[0], env.num_actions, config.hidden) for s in seeds]
-    )
-    return LearnerState(params, jax.vmap(make_optimizer(config).init)(params))
 
 
 def _start(
@@ -110,7 +102,7 @@ def init_runs(runs: Runs, env_params: Any) -> RunState:
     Built as whole arrays in one vmapped call: a run at a time would create thousands of small
     arrays, whose allocations cost more memory than the runs themselves.
     """
-    learners = init_learners(runs.seeds, runs.env, runs.method.ppo)
+    learners = runs.method.init_learners(runs.seeds, runs.env)
     start = jax.vmap(lambda lr, s, p: _start(lr, s, p, runs.env, runs.method, runs.episodes))
     return jax.jit(start)(learners, jnp.asarray(runs.seeds, dtype=jnp.int32), env_params)
 
@@ -216,7 +208,7 @@ def _watch_parameters(health: Health, learner: LearnerState, env_steps: jax.Arra
 
 
 def iteration(state: RunState, env_params: Any, env: Env, method: Method) -> RunState:
-    """Collect one rollout of ``n_steps``; then the method's update if it learns.
+    """Collect one rollout of ``method.rollout_steps``; then the method's update if it learns.
 
     A run that has completed its episodes is frozen (its state passes through unchanged), so
     its final weights do not depend on how long the other runs of the batch take.
@@ -226,7 +218,7 @@ def iteration(state: RunState, env_params: Any, env: Env, method: Method) -> Run
         return env_step(state, env, env_params, method)
 
     active = state.log.count < state.log.returns.shape[0]
-    new, rollout = jax.lax.scan(step, state, length=method.ppo.n_steps)
+    new, rollout = jax.lax.scan(step, state, length=method.rollout_steps)
     if method.learns:
         key, update_key = jax.random.split(new.key)
         learner = method.update(
@@ -235,7 +227,7 @@ def iteration(state: RunState, env_params: Any, env: Env, method: Method) -> Run
         new = new._replace(
             learner=learner,
             key=key,
-            minibatches=new.minibatches + method.ppo.minibatches_per_update,
+            minibatches=new.minibatches + method.minibatches_per_update,
             health=_watch_parameters(new.health, learner, new.env_steps),
         )
     return jax.tree.map(lambda n, o: jnp.where(active, n, o), new, state)
@@ -277,11 +269,6 @@ class TrainResult:
             pretrain_steps=self.pretrain_steps[index],
             notes={name: values[index] for name, values in self.notes.items()},
         )
-
-
-def stack_runs(runs: Sequence[Any]) -> Any:
-    """Stack per-run pytrees along a new leading axis (on the host: one transfer per leaf)."""
-    return jax.tree.map(lambda *xs: jnp.asarray(np.stack(xs)), *runs)
 
 
 def compile_iteration(env: Env, method: Method, state: RunState, env_params: Any):

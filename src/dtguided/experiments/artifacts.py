@@ -201,8 +201,8 @@ def policy_of(problem, method, preset: str, guidance_weight: float | None) -> Po
     """The method's policy, or with ``guidance_weight`` its network fused with the utility
     (the method's utility and prior where it has them, else the problem's under ``preset``)."""
     knowledge = problem.knowledge(preset)
-    if guidance_weight is not None and not method.learns:
-        raise ValueError(f"{method.name} has no network to fuse at a guidance weight")
+    if guidance_weight is not None and not (method.learns and method.has_actor):
+        raise ValueError(f"{method.name} has no actor network to fuse at a guidance weight")
     utility = method.utility or (knowledge.utility if guidance_weight is not None else None)
     prior = getattr(method, "prior", None) or knowledge.fusion_prior
     return Policy(method, utility, prior, guidance_weight)

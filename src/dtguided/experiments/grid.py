@@ -258,7 +258,7 @@ def parse_variants(text: str) -> tuple[int, ...]:
     return tuple(int(t) for t in text.split(",") if t)
 
 
-STUDIES = ("paper", "beyond", "injection")
+STUDIES = ("paper", "beyond", "injection", "dqn")
 #: The ``beyond`` study's cells and their episodes per run: about 100,000 environment steps for
 #: a run whose episodes all hit the step cap (catch's episodes last 9 steps, whatever the
 #: policy), so that PPO gets the same order of experience on every problem
@@ -289,6 +289,9 @@ INJECTION_METHODS = (
     "mask-ppo",
     "bc-dt-ppo",
 )
+#: The ``dqn`` study's methods: the DT agent, DQN and DT-guided DQN with each fusion
+#: (``docs/dqn.md``), on the paper's problems.
+DQN_METHODS = ("dt", "dqn", "dt-dqn", "dt-dqn-boltzmann")
 #: The quick ``beyond`` study: these cells, a tenth of the episodes.
 BEYOND_QUICK = (("doorkey", 5), ("maze", 16), ("catch", None))
 
@@ -321,7 +324,8 @@ def scale_spec(
     cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale; a cell
     outside that table gets the scale's, and ``episodes`` overrides them all).
     ``study="injection"``: :data:`INJECTION_METHODS` on the paper's problems (the scale's
-    variants and episodes) and the ``beyond`` study's cells (theirs)."""
+    variants and episodes) and the ``beyond`` study's cells (theirs).
+    ``study="dqn"``: :data:`DQN_METHODS` on the paper's problems."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
@@ -347,6 +351,9 @@ def scale_spec(
                 for name in problems
             }
         methods = methods or INJECTION_METHODS
+    elif study == "dqn":
+        chosen = default_problems(problems or PAPER_PROBLEMS, scale)
+        methods = methods or DQN_METHODS
     else:
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     for name, given in (variants or {}).items():

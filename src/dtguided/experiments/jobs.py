@@ -126,7 +126,7 @@ def expected_cost(job: Job) -> float:
     epochs of its method, times seeds x episodes. Only the order matters: the grid starts the
     largest jobs first, so that the longest does not start late and run alone at the end."""
     problem, env, method = setting(job)
-    epochs = method.ppo.n_epochs if method.learns else ROLLOUT_EPOCHS
+    epochs = method.update_cost if method.learns else ROLLOUT_EPOCHS
     caps = sum(env.episode_cap(problem.params(env, variant, 0)) for variant in job.pending)
     return caps * epochs * len(job.seeds) * job.episodes
 

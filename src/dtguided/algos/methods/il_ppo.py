@@ -20,8 +20,10 @@ from dtguided.algos.imitation import (
 )
 from dtguided.algos.method import Runs, Source, WarmStart, register_method
 from dtguided.algos.methods.ppo import PPO
+from dtguided.algos.networks import stack_runs
+from dtguided.algos.ppo import init_learners
 from dtguided.algos.presets import check_preset, learner_ppo
-from dtguided.algos.train import init_learners, stack_runs, train_from
+from dtguided.algos.train import train_from
 from dtguided.guidance.utilities import Utility
 
 _DEMO_STREAM = 0x64656D6F
