@@ -1,5 +1,5 @@
 """The JAX DQN against Stable-Baselines3's own DQN with the same hyperparameters (the
-independent reference), on the paper's cart pole (g 9.81, 100-step cap)."""
+independent reference), on the paper's cart pole (g 9.81, 100-step cap); SB3's DT-guided DQN."""
 
 from __future__ import annotations
 
@@ -17,7 +17,9 @@ import dtguided  # noqa: F401 (registers the ids)
 from dtguided.algos import train
 from dtguided.algos.dqn import DQNConfig
 from dtguided.analysis.statistics import bootstrap_mean
-from dtguided.integrations.sb3 import EpisodeReturns
+from dtguided.guidance import constant
+from dtguided.integrations.sb3 import DTGuidedDQN, EpisodeReturns, batched
+from dtguided.problems import cartpole_utility
 
 pytestmark = pytest.mark.slow  # SB3 trains in PyTorch, step by step
 torch.set_num_threads(1)
@@ -61,3 +63,53 @@ def test_jax_dqn_learns_as_sb3s_dqn():
     theirs, mine = bootstrap_mean(sb3[:, WINDOW].mean(1)), bootstrap_mean(ours[:, WINDOW].mean(1))
     assert theirs.low <= mine.high and mine.low <= theirs.high, (theirs, mine)
     assert mine.mean > ours[:, :50].mean() + 5  # and it does learn
+
+
+def _sb3_first_50(model_class, seed: int, **kwargs) -> float:
+    config = DQNConfig()
+    model = model_class(
+        "MlpPolicy",
+        Monitor(gym.make("dtguided/CartPole-v0")),
+        learning_rate=config.learning_rate,
+        batch_size=config.batch_size,
+        learning_starts=config.learning_starts,
+        target_update_interval=config.target_update_interval,
+        train_freq=config.train_freq,
+        gradient_steps=config.gradient_steps,
+        exploration_fraction=config.exploration_steps / 50_000,
+        exploration_final_eps=config.exploration_final_eps,
+        policy_kwargs={"net_arch": list(config.hidden)},
+        seed=seed,
+        device="cpu",
+        **kwargs,
+    )
+    log = EpisodeReturns(episodes=50)
+    model.learn(50_000, callback=log)
+    return float(np.mean(log.returns[:50]))
+
+
+def test_sb3_dt_dqn_explores_from_the_prior():
+    env = Monitor(gym.make("dtguided/CartPole-v0"))
+    obs = np.zeros((3, 4), np.float32)
+    for weight, expected in ((1.0, None), (0.0, np.full((3, 2), 0.5))):
+        model = DTGuidedDQN(
+            "MlpPolicy",
+            env,
+            utility=batched(cartpole_utility),
+            guidance=constant(weight),
+            device="cpu",
+            seed=0,
+        )
+        probs = model.exploration_probabilities(obs)
+        if expected is None:
+            expected = np.exp(model.guide.log_prior(obs, 2))
+        np.testing.assert_allclose(probs, expected, rtol=1e-5)
+
+
+def test_sb3_dt_dqn_starts_better_than_sb3s_dqn():
+    """SB3's DQN against the same with DT-guided exploration, 4 seeds, first 50 episodes:
+    at least 10 return points better (as the JAX engine's, tests/test_dqn.py)."""
+    seeds = range(4)
+    guided = [_sb3_first_50(DTGuidedDQN, s, utility=batched(cartpole_utility)) for s in seeds]
+    plain = [_sb3_first_50(DQN, s) for s in seeds]
+    assert np.mean(guided) - np.mean(plain) >= 10.0, (guided, plain)

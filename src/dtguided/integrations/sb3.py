@@ -1,4 +1,4 @@
-"""DT-guided PPO for any discrete-action Gymnasium environment, on Stable-Baselines3.
+"""DT-guided PPO (and DQN) for any discrete-action Gymnasium environment, on Stable-Baselines3.
 
 ``DTGuidedPPO("MlpPolicy", env, utility=u, temperature=0.5, guidance=linear(10_000))`` is SB3's
 own PPO with two pieces swapped in:
@@ -16,6 +16,9 @@ own PPO with two pieces swapped in:
   "collected"``, the default) or the fused policy rebuilt at each minibatch (``"fused"``)
   (``docs/method.md``).
 
+:class:`DTGuidedDQN` is SB3's DQN whose exploratory actions follow ``w * p_DT + (1 - w) *
+uniform``.
+
 The utility is a NumPy or JAX function of a batch of observations ``[B, obs_dim] ->
 [B, num_actions]``; :func:`batched` adapts dtguided's per-observation utilities.
 Needs the optional extra ``dtguided[sb3]`` (install ``torch==2.13.0`` first on CPU machines).
@@ -32,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import PPO
+from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -382,3 +385,55 @@ class DTGuidedPPO(PPO):
         if self.guide is None:
             return 0.0
         return self.guide.weight(self.num_timesteps, self.guide_minibatches)
+
+
+class DTGuidedDQN(DQN):
+    """SB3's DQN whose exploratory actions, the warm-up's and epsilon's, are drawn from
+    ``w * p_DT + (1 - w) * uniform`` (the JAX engine's ``epsilon`` fusion, ``docs/dqn.md``);
+    its greedy actions, its TD targets and every other argument are DQN's own. Saving and
+    loading are SB3's without the utility: pass it again after ``load``."""
+
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        utility: BatchUtility,
+        temperature: float = 0.5,
+        guidance: GuidanceSchedule | None = None,
+        prior: str = "softmax",
+        **kwargs: Any,
+    ):
+        self.guide = Guide(utility, Prior(prior, temperature), guidance or linear(10_000))
+        super().__init__(policy, env, **kwargs)
+
+    @property
+    def guidance_weight(self) -> float:
+        """w at the current step."""
+        return self.guide.weight(self.num_timesteps, 0)
+
+    def exploration_probabilities(self, obs: np.ndarray) -> np.ndarray:
+        """``w * p_DT + (1 - w) * uniform`` of a batch of observations ``[B, num_actions]``."""
+        actions = int(self.action_space.n)
+        p_dt = np.exp(self.guide.log_prior(obs, actions)).astype(np.float64)
+        p_dt /= p_dt.sum(axis=-1, keepdims=True)
+        weight = self.guidance_weight
+        return weight * p_dt + (1.0 - weight) / actions
+
+    def _explore(self, obs: np.ndarray) -> np.ndarray:
+        rng = self.action_space.np_random
+        probs = self.exploration_probabilities(obs)
+        return np.array([rng.choice(len(p), p=p) for p in probs])
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        if not deterministic and np.random.rand() < self.exploration_rate:
+            vectorized = self.policy.is_vectorized_observation(observation)
+            batch = observation if vectorized else np.asarray(observation)[None]
+            actions = self._explore(np.asarray(batch))
+            return (actions if vectorized else actions[0]), state
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+    def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
+        if self.num_timesteps < learning_starts:  # the warm-up: the DT agent's steps
+            action = self._explore(np.asarray(self._last_obs))
+            return action, action
+        return super()._sample_action(learning_starts, action_noise, n_envs)
