@@ -278,3 +278,21 @@ def test_options_and_a_per_run_belief_survive_the_file(tmp_path):
             saved, fresh = jax.random.key_data(saved), jax.random.key_data(fresh)
         np.testing.assert_array_equal(np.asarray(saved), np.asarray(fresh))
     assert evaluate(agents, 2).returns.shape == (2, 2)
+
+
+def test_doorkey_pictures_show_the_state():
+    """The agent, the goal, the key and the locked door in their cells' colours."""
+    from dtguided.envs.doorkey import DoorKey, DoorKeyState
+    from dtguided.envs.pictures import _AGENT, _EXIT, _KEY, _LOCKED, DOORKEY_CELL
+
+    env = DoorKey(6)
+    state = DoorKeyState(*(np.asarray(v)[None] for v in ([1, 1], 0, [1, 3], False, 3, 2, 0, 0)))
+    (frame,) = get_problem("doorkey").draw(env, (), state)
+    c = DOORKEY_CELL
+
+    def colour(x, y, inset):
+        return tuple(frame[y * c + inset, x * c + inset])
+
+    assert colour(1, 1, 4) == _AGENT and colour(4, 4, 2) == _EXIT
+    assert colour(1, 3, 6) == _KEY and colour(3, 2, 2) == _LOCKED
+    assert colour(3, 1, 1) == (90, 90, 90)  # the wall column above the door

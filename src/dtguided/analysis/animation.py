@@ -21,13 +21,16 @@ from dtguided.algos.train import env_step, init_runs, stack_runs, step_keys
 from dtguided.problems.problem import Problem
 
 LINE_HEIGHT = 14
+CAPTION_WIDTH = 150  # the narrowest captioned picture: room for "step 123   return -0.99"
 
 
 def caption(frame: np.ndarray, lines: Sequence[str]) -> np.ndarray:
-    """``frame`` with a white band below it holding ``lines`` (PIL's default font)."""
+    """``frame`` (centred, on white at least :data:`CAPTION_WIDTH` wide) with a white band
+    below it holding ``lines`` (PIL's default font)."""
     height, width, _ = frame.shape
-    image = Image.new("RGB", (width, height + LINE_HEIGHT * len(lines) + 4), "white")
-    image.paste(Image.fromarray(frame), (0, 0))
+    wide = max(width, CAPTION_WIDTH)
+    image = Image.new("RGB", (wide, height + LINE_HEIGHT * len(lines) + 4), "white")
+    image.paste(Image.fromarray(frame), ((wide - width) // 2, 0))
     draw = ImageDraw.Draw(image)
     for i, line in enumerate(lines):
         draw.text((4, height + 2 + i * LINE_HEIGHT), line, fill=(0, 0, 0))

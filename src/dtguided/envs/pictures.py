@@ -56,3 +56,40 @@ def maze_picture(
                     col = x * c if dx < 0 else (x + 1) * c
                     frame[y * c : (y + 1) * c + 1, col] = 0
     return frame
+
+
+DOORKEY_CELL = 16
+_WALL, _KEY, _LOCKED, _DOOR_OPEN = (90, 90, 90), (230, 190, 30), (200, 60, 60), (240, 200, 200)
+
+
+def doorkey_picture(
+    size: int,
+    walls: np.ndarray,
+    agent: tuple[int, int],
+    direction: tuple[int, int],
+    key: tuple[int, int] | None,
+    door: tuple[int, int],
+    door_open: bool,
+    goal: tuple[int, int],
+) -> np.ndarray:
+    """DoorKey's grid (``walls[y, x]``), the goal (green), the key (yellow, where it lies),
+    the door (red while shut, pale when open) and the agent (blue, a dot on the side it faces)."""
+    c = DOORKEY_CELL
+    frame = np.full((size * c, size * c, 3), 255, dtype=np.uint8)
+
+    def fill(cell: tuple[int, int], colour, inset: int = 1) -> None:
+        x, y = cell
+        frame[y * c + inset : (y + 1) * c - inset, x * c + inset : (x + 1) * c - inset] = colour
+
+    for y, x in zip(*np.nonzero(walls), strict=True):
+        fill((int(x), int(y)), _WALL, 0)
+    fill(goal, _EXIT)
+    fill(door, _DOOR_OPEN if door_open else _LOCKED)
+    if key is not None:
+        fill(key, _KEY, 5)
+    fill(agent, _AGENT, 3)
+    x, y = agent
+    dx, dy = direction
+    cx, cy = x * c + c // 2 + dx * (c // 2 - 4), y * c + c // 2 + dy * (c // 2 - 4)
+    frame[cy - 1 : cy + 2, cx - 1 : cx + 2] = 255
+    return frame

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from dtguided.envs.doorkey import (
     CARRYING,
@@ -34,7 +35,9 @@ from dtguided.envs.doorkey import (
     OPEN,
     POS,
     DoorKey,
+    DoorKeyState,
 )
+from dtguided.envs.pictures import doorkey_picture
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import stateless
 from dtguided.problems.problem import Problem, Variants, register_problem
@@ -146,6 +149,26 @@ class DoorKeyProblem(Problem):
     def knowledge(self, preset: str) -> Knowledge:
         del preset  # the authors had no such problem: both presets use the same utility
         return Knowledge(doorkey_utility)
+
+    def draw(self, env: DoorKey, env_params, states: DoorKeyState) -> list[np.ndarray]:
+        """The grid, the goal, the key while it lies there, the door and the agent."""
+        del env_params
+        pictures = []
+        for t in range(len(states.time)):
+            state = DoorKeyState(*(np.asarray(part[t]) for part in states))
+            pictures.append(
+                doorkey_picture(
+                    env.size,
+                    np.asarray(env.walls(state)),
+                    tuple(int(v) for v in state.pos),
+                    tuple(int(v) for v in DIRECTIONS[int(state.direction)]),
+                    None if bool(state.carrying) else tuple(int(v) for v in state.key),
+                    (int(state.split), int(state.door_row)),
+                    int(state.door) == OPEN,
+                    tuple(int(v) for v in np.asarray(env.goal())),
+                )
+            )
+        return pictures
 
 
 register_problem(DoorKeyProblem())
