@@ -59,7 +59,7 @@ class Program:
             setting, kind, setting.params(seeds)
         )
         self.state = jax.block_until_ready(self.compiled(state, self.params))
-        self.steps_per_iteration = configure(kind, setting.problem).ppo.n_steps * seeds
+        self.steps_per_iteration = configure(kind, setting.problem).rollout_steps * seeds
 
     def rates(self, seconds: float, iterations: int) -> tuple[float, float]:
         """Env steps/s of ``iterations`` that took ``seconds``: compile excluded, included."""
@@ -162,9 +162,50 @@ class SB3Program:
         return time.perf_counter() - start
 
 
-def sb3_program() -> SB3Program | None:
+class SB3DQNProgram:
+    """Stable-Baselines3 DQN on gymnasium's CartPole (gravity 9.81, cap 100) with the engine
+    DQN's settings, timed like :class:`Program`: one iteration is one ``train_freq``-step
+    rollout and its ``gradient_steps`` (past ``learning_starts`` before any timing)."""
+
+    def __init__(self) -> None:
+        import gymnasium as gym
+        import torch
+        from stable_baselines3 import DQN
+
+        from dtguided.algos.dqn import DQNConfig
+
+        torch.set_num_threads(1)
+        config = DQNConfig()
+        env = gym.make("CartPole-v1", max_episode_steps=100)
+        env.unwrapped.gravity = 9.81
+        self.model = DQN(
+            "MlpPolicy",
+            env,
+            learning_rate=config.learning_rate,
+            batch_size=config.batch_size,
+            buffer_size=config.buffer_size,
+            learning_starts=config.learning_starts,
+            target_update_interval=config.target_update_interval,
+            train_freq=config.train_freq,
+            gradient_steps=config.gradient_steps,
+            exploration_final_eps=config.exploration_final_eps,
+            policy_kwargs={"net_arch": list(config.hidden)},
+            seed=0,
+            device="cpu",
+        )
+        self.steps_per_iteration = config.train_freq
+        self.model.learn(config.learning_starts + config.train_freq)
+
+    def seconds(self, iterations: int) -> float:
+        start = time.perf_counter()
+        self.model.learn(iterations * self.steps_per_iteration, reset_num_timesteps=False)
+        return time.perf_counter() - start
+
+
+def sb3_program(kind: type = SB3Program):
+    """``kind`` (:class:`SB3Program` or :class:`SB3DQNProgram`), or None without SB3."""
     try:
-        return SB3Program()
+        return kind()
     except ImportError:
         return None
 
@@ -220,6 +261,40 @@ def machine() -> str:
     return f"{cpu}, {cores} cores, {jax.devices()[0].platform}; {libs}"
 
 
+def dqn_rows(cart: Setting, seeds: int, iterations: int, repeats: int, note) -> None:
+    """The engine DQN at 1 and ``seeds`` seeds against SB3's DQN, and DT-guided DQN's time over
+    DQN's, each set timed in turn."""
+    one, many, sb3 = (
+        Program(cart, "dqn", 1),
+        Program(cart, "dqn", seeds),
+        sb3_program(SB3DQNProgram),
+    )
+    timed = [one, many] if sb3 is None else [one, many, sb3]
+    seconds = interleaved(timed, iterations, repeats)
+    one_rate, many_rate = (
+        one.rates(seconds[0], iterations)[0],
+        many.rates(seconds[1], iterations)[0],
+    )
+    note(
+        "engine DQN, cart pole, 1 seed", f"{one_rate:,.0f} steps/s (compile {one.compile_s:.1f} s)"
+    )
+    note(f"engine DQN, cart pole, {seeds} seeds", f"{many_rate:,.0f} steps/s")
+    if sb3 is None:
+        note("Stable-Baselines3 DQN", "not installed")
+    else:
+        sb3_rate = iterations * sb3.steps_per_iteration / seconds[2]
+        note("Stable-Baselines3 DQN, 1 run", f"{sb3_rate:,.0f} steps/s")
+        note("ratio engine DQN 1 seed / SB3 DQN", f"{one_rate / sb3_rate:.1f}x")
+        note(f"ratio engine DQN {seeds} seeds / SB3 DQN", f"{many_rate / sb3_rate:.1f}x")
+    plain, guided = interleaved(
+        [Program(cart, "dqn", seeds), Program(cart, "dt-dqn", seeds)], iterations, 2 * repeats
+    )
+    note(
+        f"DT-guided DQN time / DQN time, cart pole, {seeds} seeds (interleaved)",
+        f"{guided / plain:.3f}",
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument(
@@ -272,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
             f"ratio engine {seeds_main} seeds, one process per core / SB3",
             f"{split['steps_per_s'] / sb3_rate:.1f}x",
         )
+    dqn_rows(cart, seeds_main, iterations, repeats, note)
     train_seeds, train_episodes = (4, 5) if tiny else (100, 500)
     counts = (1,) if tiny else (1, len(available_cores()))
     for workers in counts:
