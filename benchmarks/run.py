@@ -173,6 +173,7 @@ class SB3DQNProgram:
         from stable_baselines3 import DQN
 
         from dtguided.algos.dqn import DQNConfig
+        from dtguided.integrations.sb3 import sb3_dqn_arguments
 
         torch.set_num_threads(1)
         config = DQNConfig()
@@ -181,15 +182,7 @@ class SB3DQNProgram:
         self.model = DQN(
             "MlpPolicy",
             env,
-            learning_rate=config.learning_rate,
-            batch_size=config.batch_size,
-            buffer_size=config.buffer_size,
-            learning_starts=config.learning_starts,
-            target_update_interval=config.target_update_interval,
-            train_freq=config.train_freq,
-            gradient_steps=config.gradient_steps,
-            exploration_final_eps=config.exploration_final_eps,
-            policy_kwargs={"net_arch": list(config.hidden)},
+            **sb3_dqn_arguments(config, 10 * config.exploration_steps),
             seed=0,
             device="cpu",
         )

@@ -18,7 +18,7 @@ from dtguided.algos import train
 from dtguided.algos.dqn import DQNConfig
 from dtguided.analysis.statistics import bootstrap_mean
 from dtguided.guidance import constant
-from dtguided.integrations.sb3 import DTGuidedDQN, EpisodeReturns, batched
+from dtguided.integrations.sb3 import DTGuidedDQN, EpisodeReturns, batched, sb3_dqn_arguments
 from dtguided.problems import cartpole_utility
 
 pytestmark = pytest.mark.slow  # SB3 trains in PyTorch, step by step
@@ -28,24 +28,12 @@ SEEDS, EPISODES, WINDOW = 8, 200, slice(100, 200)
 
 
 def _sb3_returns(seed: int, config: DQNConfig) -> np.ndarray:
-    """SB3's DQN with the JAX DQN's settings; its exploration fraction is of the steps given
-    to ``learn``, so it is set to end where the JAX DQN's does."""
+    """SB3's DQN with the JAX DQN's settings (``sb3_dqn_arguments``)."""
     budget = 100 * EPISODES  # the most steps EPISODES cart-pole episodes can take
     model = DQN(
         "MlpPolicy",
         Monitor(gym.make("dtguided/CartPole-v0")),
-        learning_rate=config.learning_rate,
-        batch_size=config.batch_size,
-        buffer_size=config.buffer_size,
-        learning_starts=config.learning_starts,
-        gamma=config.gamma,
-        target_update_interval=config.target_update_interval,
-        train_freq=config.train_freq,
-        gradient_steps=config.gradient_steps,
-        exploration_fraction=config.exploration_steps / budget,
-        exploration_final_eps=config.exploration_final_eps,
-        max_grad_norm=config.max_grad_norm,
-        policy_kwargs={"net_arch": list(config.hidden)},
+        **sb3_dqn_arguments(config, budget),
         seed=seed,
         device="cpu",
     )
@@ -66,19 +54,10 @@ def test_jax_dqn_learns_as_sb3s_dqn():
 
 
 def _sb3_first_50(model_class, seed: int, **kwargs) -> float:
-    config = DQNConfig()
     model = model_class(
         "MlpPolicy",
         Monitor(gym.make("dtguided/CartPole-v0")),
-        learning_rate=config.learning_rate,
-        batch_size=config.batch_size,
-        learning_starts=config.learning_starts,
-        target_update_interval=config.target_update_interval,
-        train_freq=config.train_freq,
-        gradient_steps=config.gradient_steps,
-        exploration_fraction=config.exploration_steps / 50_000,
-        exploration_final_eps=config.exploration_final_eps,
-        policy_kwargs={"net_arch": list(config.hidden)},
+        **sb3_dqn_arguments(DQNConfig(), 50_000),
         seed=seed,
         device="cpu",
         **kwargs,

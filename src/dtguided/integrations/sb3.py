@@ -437,3 +437,23 @@ class DTGuidedDQN(DQN):
             action = self._explore(np.asarray(self._last_obs))
             return action, action
         return super()._sample_action(learning_starts, action_noise, n_envs)
+
+
+def sb3_dqn_arguments(config: Any, total_steps: int) -> dict:
+    """SB3 DQN's keyword arguments for the engine's ``DQNConfig``: the same settings, its
+    exploration fraction of ``total_steps`` (what ``learn`` is given) ending where the
+    engine's ``exploration_steps`` do."""
+    return {
+        "learning_rate": config.learning_rate,
+        "batch_size": config.batch_size,
+        "buffer_size": config.buffer_size,
+        "learning_starts": config.learning_starts,
+        "gamma": config.gamma,
+        "target_update_interval": config.target_update_interval,
+        "train_freq": config.train_freq,
+        "gradient_steps": config.gradient_steps,
+        "exploration_fraction": min(config.exploration_steps / total_steps, 1.0),
+        "exploration_final_eps": config.exploration_final_eps,
+        "max_grad_norm": config.max_grad_norm,
+        "policy_kwargs": {"net_arch": list(config.hidden)},
+    }
