@@ -10,7 +10,6 @@ import pytest
 from PIL import Image
 
 import dtguided
-from dtguided.algos.acting import episode
 from dtguided.algos.checkpoints import checkpoint_episodes
 from dtguided.algos.networks import init_actor_critic
 from dtguided.algos.train import train
@@ -125,19 +124,7 @@ def test_render_frames_are_the_envs_own_renders(saved):
     _, agents = saved
     agent = agents.agent(1)
     frames, rewards = agent_episode(get_problem("maze"), agent, episode_keys(1, 1)[0])
-    cap = agent.env.episode_cap(agent.env_params)
-    played = episode(
-        agent.policy,
-        agent.env,
-        cap,
-        False,
-        agent.params,
-        agent.env_params,
-        agent.belief,
-        agent.env_steps,
-        agent.minibatches,
-        episode_keys(1, 1)[0],
-    )
+    played = jax.tree.map(lambda x: x[0], agent.episodes(episode_keys(1, 1)))
     env = gym.make("dtguided/Maze-v0", size=3, maze_seed=1, render_mode="rgb_array").unwrapped
     env.reset(seed=0)
     assert len(frames) == len(rewards) + 1

@@ -136,6 +136,22 @@ class Agent:
             self.policy, self.params, jnp.asarray(obs), self.belief, self.env_params, *clock
         )
 
+    def episodes(self, keys: jax.Array, greedy: bool = False) -> Episode:
+        """Fresh episodes from ``keys`` ``[N]``, vmapped (:func:`episode`; arrays ``[N, ...]``)."""
+        cap = self.env.episode_cap(self.env_params)
+        clock = jnp.int32(self.env_steps), jnp.int32(self.minibatches)
+        return _episodes(
+            self.policy,
+            self.env,
+            cap,
+            greedy,
+            self.params,
+            self.env_params,
+            self.belief,
+            *clock,
+            keys,
+        )
+
     def act(self, obs, key: jax.Array, greedy: bool = False, episode_step: int = 0) -> int:
         """An action for ``obs``: sampled with ``key`` from the agent's policy, or its most
         likely one (``greedy``)."""
@@ -146,3 +162,9 @@ class Agent:
 @partial(jax.jit, static_argnums=0)
 def _logits(policy, params, obs, belief, env_params, env_steps, minibatches, episode_step):
     return policy.logits(params, obs, belief, env_params, env_steps, minibatches, episode_step)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _episodes(policy, env, cap, greedy, params, env_params, belief, env_steps, minibatches, keys):
+    play = partial(episode, policy, env, cap, greedy, params, env_params, belief)
+    return jax.vmap(lambda key: play(env_steps, minibatches, key))(keys)

@@ -7,15 +7,13 @@ from __future__ import annotations
 import os
 import tempfile
 from collections.abc import Sequence
-from functools import partial
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from PIL import Image, ImageDraw
 
-from dtguided.algos.acting import Agent, episode
+from dtguided.algos.acting import Agent
 from dtguided.algos.method import Method
 from dtguided.algos.train import env_step, init_runs, stack_runs, step_keys
 from dtguided.problems.problem import Problem
@@ -46,31 +44,12 @@ def captioned(frames: Sequence[np.ndarray], rewards: np.ndarray, title: str) -> 
     ]
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _one_episode(policy, env, cap, greedy, params, env_params, belief, env_steps, minibatches, key):
-    return episode(
-        policy, env, cap, greedy, params, env_params, belief, env_steps, minibatches, key
-    )
-
-
 def agent_episode(
     problem: Problem, agent: Agent, key: jax.Array, greedy: bool = False
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """One fresh episode of ``agent``: its pictures (the start, then after each step) and its
     rewards."""
-    cap = agent.env.episode_cap(agent.env_params)
-    played = _one_episode(
-        agent.policy,
-        agent.env,
-        cap,
-        greedy,
-        agent.params,
-        agent.env_params,
-        agent.belief,
-        jnp.int32(agent.env_steps),
-        jnp.int32(agent.minibatches),
-        key,
-    )
+    played = jax.tree.map(lambda x: x[0], agent.episodes(key[None], greedy))
     steps = int(played.length)
     states = jax.tree.map(lambda x: np.asarray(x[: steps + 1]), played.states)
     return problem.draw(agent.env, agent.env_params, states), np.asarray(played.rewards[:steps])

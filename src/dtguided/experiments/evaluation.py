@@ -9,14 +9,13 @@ number of episodes only, not on which other runs are evaluated beside it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from dtguided.algos.acting import Agent, episode
+from dtguided.algos.acting import Agent
 from dtguided.experiments.artifacts import SavedAgents
 
 EVAL_STREAM = 0x6576616C  # "eval": keeps evaluation episodes apart from every training stream
@@ -57,29 +56,10 @@ def episode_keys(seed: int, episodes: int) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(episodes))
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _episodes(policy, env, cap, greedy, params, env_params, belief, env_steps, minibatches, keys):
-    play = partial(episode, policy, env, cap, greedy, params, env_params, belief)
-    result = jax.vmap(lambda key: play(env_steps, minibatches, key))(keys)
-    return result.total, result.length
-
-
 def play_many(agent: Agent, episodes: int, greedy: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Returns and lengths of ``episodes`` fresh episodes of one agent."""
-    cap = agent.env.episode_cap(agent.env_params)
-    totals, lengths = _episodes(
-        agent.policy,
-        agent.env,
-        cap,
-        greedy,
-        agent.params,
-        agent.env_params,
-        agent.belief,
-        jnp.int32(agent.env_steps),
-        jnp.int32(agent.minibatches),
-        episode_keys(agent.seed, episodes),
-    )
-    return np.asarray(totals), np.asarray(lengths)
+    played = agent.episodes(episode_keys(agent.seed, episodes), greedy)
+    return np.asarray(played.total), np.asarray(played.length)
 
 
 def evaluate(
