@@ -382,6 +382,20 @@ def _add_store_commands(commands) -> None:
         "--format", choices=("csv", "parquet"), default="csv", help="file format (default csv)"
     )
     export.set_defaults(handler=_export, parser=export)
+    merge = commands.add_parser(
+        "merge",
+        help="gather the cells of other results stores into one",
+        description="Copy into DIR/results.duckdb (created if needed) every cell of each "
+        "SOURCE store that DIR lacks, with its runs, episodes, evaluations and saved agents: a "
+        "study run in parts (on several machines, or resumed elsewhere) becomes one store for "
+        "report and reproduce. A cell that DIR holds from another configuration, seeds or "
+        "episodes is refused, and nothing of that source is merged.",
+    )
+    merge.add_argument("dir", type=Path, metavar="DIR", help="the folder of the merged store")
+    merge.add_argument(
+        "sources", type=Path, nargs="+", metavar="SOURCE", help="folders holding results.duckdb"
+    )
+    merge.set_defaults(handler=_merge, parser=merge)
     migrate = commands.add_parser(
         "migrate",
         help="upgrade a results store written by an older dtguided, in place",
@@ -861,6 +875,37 @@ def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except (ValueError, StoreError) as error:
         parser.error(str(error))
     print(f"wrote {path}")
+    return 0
+
+
+def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from dtguided.experiments.artifacts import copy_agents
+    from dtguided.experiments.output import check_output_dir
+    from dtguided.experiments.store import STORE_NAME, Store, StoreError
+
+    target = args.dir / STORE_NAME
+    created, made_dir = not target.exists(), not args.dir.exists()
+    try:
+        for source in args.sources:
+            if not (source / STORE_NAME).is_file():
+                raise StoreError(f"no results store at {str(source / STORE_NAME)!r}")
+        check_output_dir(args.dir)
+        with Store(args.dir) as store:
+            outcome = store.merge(args.sources)
+            hashes = store.cells()["cell_hash"].tolist()
+    except (ValueError, StoreError) as error:
+        if created:  # nothing written: not even an empty store
+            target.unlink(missing_ok=True)
+            target.with_name(f"{STORE_NAME}.wal").unlink(missing_ok=True)
+            if made_dir and args.dir.is_dir() and not any(args.dir.iterdir()):
+                args.dir.rmdir()
+        parser.error(str(error))
+    for source, (copied, already) in zip(args.sources, outcome, strict=True):
+        agents = copy_agents(source, args.dir, hashes)
+        print(
+            f"merged {len(copied)} cell(s) from {source} ({len(already)} already in "
+            f"{args.dir}; {agents} agents file(s) copied)"
+        )
     return 0
 
 

@@ -102,6 +102,25 @@ def write_agents(folder: Path, cell: CellData) -> Path:
     return path
 
 
+def copy_agents(source: Path, folder: Path, cell_hashes: Sequence[str]) -> int:
+    """Copy the agents files of ``cell_hashes`` that ``source`` has and ``folder`` lacks (each
+    whole or not at all: a merge interrupted between store and files is finished by rerunning
+    it); returns how many were copied."""
+    copied = 0
+    for cell_hash in cell_hashes:
+        theirs, ours = agents_file(source, cell_hash), agents_file(folder, cell_hash)
+        if not theirs.is_file() or ours.exists():
+            continue
+        ours.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(
+            dir=ours.parent, prefix=f".{ours.name}.", suffix=".npz", delete=False
+        ) as handle:
+            handle.write(theirs.read_bytes())
+        os.replace(handle.name, ours)
+        copied += 1
+    return copied
+
+
 @dataclass
 class SavedAgents:
     """The contents of one agents file: ``meta`` (see the module) and the checkpoints."""

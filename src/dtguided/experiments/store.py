@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -109,8 +110,7 @@ class CellKey:
 
     @property
     def name(self) -> str:
-        variant = "" if self.variant is None else f" {self.variant}"
-        return f"{self.method} on {self.problem}{variant} ({self.preset})"
+        return _cell_name(self.problem, self.variant, self.method, self.preset)
 
 
 @dataclass
@@ -182,6 +182,11 @@ def _episodes_frame(data: CellData, run_ids: np.ndarray) -> pd.DataFrame:
             "wall_time": data.wall_times.ravel(),
         }
     )
+
+
+def _cell_name(problem: str, variant: int | None, method: str, preset: str) -> str:
+    shown = "" if variant is None else f" {variant}"
+    return f"{method} on {problem}{shown} ({preset})"
 
 
 class Store:
@@ -386,6 +391,87 @@ class Store:
         return self.con.execute(
             "SELECT * FROM cells ORDER BY problem, variant, method, preset"
         ).df()
+
+    def merge(self, sources: Sequence[Path]) -> list[tuple[list[str], list[str]]]:
+        """Copy the cells of the stores in folders ``sources`` that this one lacks, with their
+        runs, episodes and evaluations, in one transaction: a study split over machines or
+        sessions, gathered into one store. Returns, per source, the names of the cells copied
+        and of those already here. Refused, with nothing written, when two of the stores hold
+        a cell of the same problem, variant, method and preset from another configuration,
+        seeds or episodes (the report could not tell them apart)."""
+        names = [f"source_{i}" for i in range(len(sources))]
+        for source in sources:
+            if (Path(source) / STORE_NAME).resolve() == self.file.resolve():
+                raise StoreError(f"cannot merge results store {str(self.file)!r} into itself")
+            with Store(source, read_only=True):  # its schema version, with a clear refusal
+                pass
+        for name, source in zip(names, sources, strict=True):
+            self.con.execute(f"ATTACH ? AS {name} (READ_ONLY)", [str(Path(source) / STORE_NAME)])
+        try:
+            catalogs = ["cells", *(f"{name}.cells" for name in names)]
+            clashes = [
+                row
+                for i, ours in enumerate(catalogs)
+                for theirs in catalogs[i + 1 :]
+                for row in self._clashes(ours, theirs)
+            ]
+            if clashes:
+                shown = ", ".join(sorted({_cell_name(*row) for row in clashes}))
+                raise StoreError(
+                    f"the stores hold {shown} from different configurations, seeds or "
+                    "episodes; nothing was merged"
+                )
+            self.con.begin()
+            try:
+                outcome = [self._copy_new_cells(name) for name in names]
+                self.con.commit()
+            except BaseException:
+                self.con.rollback()
+                raise
+            return outcome
+        finally:
+            for name in names:
+                self.con.execute(f"DETACH {name}")
+
+    def _clashes(self, ours: str, theirs: str) -> list[tuple]:
+        return self.con.execute(
+            f"SELECT a.problem, a.variant, a.method, a.preset FROM {ours} a JOIN {theirs} b "
+            "ON a.problem = b.problem AND a.variant IS NOT DISTINCT FROM b.variant AND "
+            "a.method = b.method AND a.preset = b.preset AND a.cell_hash != b.cell_hash"
+        ).fetchall()
+
+    def _copy_new_cells(self, source: str) -> tuple[list[str], list[str]]:
+        """Inside the merge's transaction: the cells of attached ``source`` not yet here."""
+        theirs = self.con.execute(
+            "SELECT problem, variant, method, preset, "
+            f"cell_hash IN (SELECT cell_hash FROM cells) FROM {source}.cells "
+            "ORDER BY problem, variant, method, preset"
+        ).fetchall()
+        new = (
+            f"SELECT cell_hash FROM {source}.cells "
+            "WHERE cell_hash NOT IN (SELECT cell_hash FROM cells)"
+        )
+        runs = f"run_id IN (SELECT run_id FROM {source}.runs WHERE cell_hash IN ({new}))"
+        tables = {
+            row[0]
+            for row in self.con.execute(
+                "SELECT table_name FROM duckdb_tables() WHERE database_name = ?", [source]
+            ).fetchall()
+        }
+        # ``cells`` last: ``new`` reads it.
+        for table, rows in [
+            ("episodes", runs),
+            ("evaluations", runs),
+            ("runs", runs),
+            ("cells", f"cell_hash IN ({new})"),
+        ]:
+            if table in tables:
+                self.con.execute(
+                    f"INSERT INTO {table} BY NAME SELECT * FROM {source}.{table} WHERE {rows}"
+                )
+        copied = [_cell_name(*row[:4]) for row in theirs if not row[4]]
+        already = [_cell_name(*row[:4]) for row in theirs if row[4]]
+        return copied, already
 
     def export(self, folder: Path, fmt: str) -> Path:
         """Write the joined episodes as ``episodes.csv`` or ``episodes.parquet`` in ``folder``."""

@@ -1,0 +1,119 @@
+"""``dtguided merge``: the cells of several stores gathered into one, as if one run had
+written them all; a clash of configurations refused with nothing written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dtguided.cli import main
+from dtguided.experiments.artifacts import agents_file
+from dtguided.experiments.store import STORE_NAME, CellData, CellKey, Store
+
+
+def _cell(method: str, variant: int, config: str = "{}", seed: int = 0) -> CellData:
+    rng = np.random.default_rng(seed)
+    runs, episodes = 3, 4
+    key = CellKey("maze", variant, method, "paper", tuple(range(runs)), episodes, config)
+    steps = np.cumsum(rng.integers(1, 9, (runs, episodes)), axis=1)
+    return CellData(
+        key,
+        rng.normal(size=(runs, episodes)),
+        np.diff(steps, axis=1, prepend=0),
+        rng.uniform(size=(runs, episodes)),
+        steps,
+        rng.uniform(size=(runs, episodes)),
+        steps[:, -1],
+        np.zeros(runs),
+        2.0,
+        1.0,
+        0.0,
+        {"v": "test"},
+        notes={"agreement": rng.uniform(size=runs)},
+    )
+
+
+def _store(folder: Path, *cells: CellData) -> Path:
+    with Store(folder) as store:
+        for cell in cells:
+            store.write_cell(cell)
+    return folder
+
+
+def _contents(folder: Path) -> tuple[pd.DataFrame, ...]:
+    with Store(folder, read_only=True) as store:
+        cells = store.cells().drop(columns="created_at")
+        return cells, store.runs(), store.episodes(), store.evaluations()
+
+
+def test_merged_parts_are_the_store_one_run_would_have_written(tmp_path, capsys):
+    a, b, c = _cell("ppo", 3), _cell("dt-ppo", 3, seed=1), _cell("ppo", 5, seed=2)
+    whole = _store(tmp_path / "whole", a, b, c)
+    first = _store(tmp_path / "first", a, b)
+    second = _store(tmp_path / "second", b, c)  # b in both: copied once
+    (agents_file(second, c.key.hash).parent).mkdir()
+    agents_file(second, c.key.hash).write_bytes(b"saved networks")
+    assert main(["merge", str(tmp_path / "merged"), str(first), str(second)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[0].startswith("merged 2 cell(s) from") and "0 already" in printed[0]
+    assert printed[1].startswith("merged 1 cell(s) from") and "1 already" in printed[1]
+    assert "1 agents file(s) copied" in printed[1]
+    for ours, theirs in zip(_contents(tmp_path / "merged"), _contents(whole), strict=True):
+        pd.testing.assert_frame_equal(ours, theirs)
+    assert agents_file(tmp_path / "merged", c.key.hash).read_bytes() == b"saved networks"
+    assert main(["merge", str(tmp_path / "merged"), str(second)]) == 0  # again: nothing new
+    assert capsys.readouterr().out.startswith("merged 0 cell(s)")
+    for ours, theirs in zip(_contents(tmp_path / "merged"), _contents(whole), strict=True):
+        pd.testing.assert_frame_equal(ours, theirs)
+
+
+def test_evaluations_travel_with_their_runs(tmp_path):
+    source = _store(tmp_path / "source", _cell("ppo", 3))
+    with Store(source) as store:
+        run_id = store.runs()["run_id"].iloc[0]
+        frame = pd.DataFrame(
+            {
+                "run_id": [run_id] * 2,
+                "checkpoint": [0, 0],
+                "guidance_weight": [None, None],
+                "greedy": [True, True],
+                "episode": [0, 1],
+                "return": [0.5, 0.75],
+                "length": [9, 7],
+            }
+        )
+        store.write_evaluations(frame)
+    with Store(tmp_path / "merged") as store:
+        store.merge([source])
+    assert _contents(tmp_path / "merged")[3]["return"].tolist() == [0.5, 0.75]
+
+
+def test_a_clash_of_configurations_is_refused_and_nothing_is_written(tmp_path, capsys):
+    ours = _store(tmp_path / "ours", _cell("ppo", 3))
+    theirs = _store(tmp_path / "theirs", _cell("ppo", 5), _cell("ppo", 3, config='{"lr": 1}'))
+    before = _contents(ours)
+    with pytest.raises(SystemExit) as exit_:
+        main(["merge", str(ours), str(theirs)])
+    assert exit_.value.code == 2
+    assert "ppo on maze 3 (paper)" in capsys.readouterr().err
+    for now, then in zip(_contents(ours), before, strict=True):
+        pd.testing.assert_frame_equal(now, then)
+    # two sources that clash with each other: no store is created at all
+    with pytest.raises(SystemExit):
+        main(["merge", str(tmp_path / "new"), str(ours), str(theirs)])
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("problem", ["missing", "itself"])
+def test_a_missing_source_or_the_store_itself_exits_2(tmp_path, capsys, problem):
+    ours = _store(tmp_path / "ours", _cell("ppo", 3))
+    source = tmp_path / "nowhere" if problem == "missing" else ours
+    with pytest.raises(SystemExit) as exit_:
+        main(["merge", str(ours), str(source)])
+    assert exit_.value.code == 2
+    message = capsys.readouterr().err.strip().splitlines()[-1]
+    assert ("no results store" if problem == "missing" else "into itself") in message
+    assert (ours / STORE_NAME).is_file()
