@@ -109,9 +109,25 @@ def bystander():
         yield address, env
 
 
-def test_grid_on_a_cluster_address_gives_the_local_numbers(tmp_path):
-    """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI."""
-    tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3", "--agents", "dt,ppo"]
+def _stored(folder: Path) -> pd.DataFrame:
+    with Store(folder, read_only=True) as store:
+        return store.episodes().drop(columns="wall_time")
+
+
+@pytest.fixture(scope="module")
+def local_numbers(tmp_path_factory) -> pd.DataFrame:
+    """:data:`SPEC` run by the local executor, in this process: the numbers every executor
+    must give (its programs, compiled here, are in the suite's cache for Ray's workers)."""
+    folder = tmp_path_factory.mktemp("local")
+    with Store(folder) as store:
+        run_grid(SPEC, store)
+    return _stored(folder)
+
+
+def test_grid_on_a_cluster_address_gives_the_local_numbers(local_numbers, tmp_path):
+    """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI
+    (the command's options are :data:`SPEC`'s)."""
+    tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3,4", "--agents", "dt,ppo"]
     cli = [sys.executable, "-m", "dtguided.cli", "reproduce", *tiny]
     env = _token_env()
     with ray_head(env) as address:
@@ -121,8 +137,7 @@ def test_grid_on_a_cluster_address_gives_the_local_numbers(tmp_path):
             capture_output=True,
             env=env,
         )
-    subprocess.run([*cli, "--out", str(tmp_path / "local")], check=True, capture_output=True)
-    pd.testing.assert_frame_equal(_stored(tmp_path / "cluster"), _stored(tmp_path / "local"))
+    pd.testing.assert_frame_equal(_stored(tmp_path / "cluster"), local_numbers)
 
 
 @pytest.fixture(scope="module")
@@ -132,17 +147,10 @@ def local_ray():
     ray.shutdown()
 
 
-def _stored(folder: Path) -> pd.DataFrame:
-    with Store(folder, read_only=True) as store:
-        return store.episodes().drop(columns="wall_time")
-
-
-def test_ray_gives_the_local_numbers(local_ray, tmp_path):
-    with Store(tmp_path / "local") as store:
-        run_grid(SPEC, store)
+def test_ray_gives_the_local_numbers(local_ray, local_numbers, tmp_path):
     with Store(tmp_path / "ray") as store:
         run_grid(SPEC, store, RayExecutor())
-    pd.testing.assert_frame_equal(_stored(tmp_path / "ray"), _stored(tmp_path / "local"))
+    pd.testing.assert_frame_equal(_stored(tmp_path / "ray"), local_numbers)
 
 
 def flaky(job, attempts_file: str):

@@ -8,10 +8,18 @@ deliberate (the withdrawal study, ``docs/method.md``): DT-guided PPO now distils
 policy into the network (``paper``) or recomputes the prior term at update time as the
 authors' code did (``original-code``); its reference rows are compared with the configuration
 the old code had (``stored``, no distillation).
+
+XLA:CPU compiles for the host's vector instruction set, and the bits of a trained network
+depend on it (``docs/guarantees.md``): the records were made by that code on an AVX-512 host
+(``reference-grid*.csv``) and on an AVX2 host without AVX-512 (``*-avx2.csv``, the old code
+rerun at bf0825b); the test takes the records of the host's instruction set, and is skipped
+on a host of another (no records: nothing to compare with bitwise).
 """
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,9 +44,32 @@ VALUES = ["return", "length", "guidance_weight", "end_step"]
 PROBLEMS = {"cartpole": (None,), "maze": (3, 5)}
 
 
+def host_isa() -> str | None:
+    """``avx512`` or ``avx2``: the widest x86 vector set XLA:CPU compiles for here (Linux's
+    CPU flags, capped by ``--xla_cpu_max_isa`` in ``XLA_FLAGS``); None for anything else."""
+    try:
+        flags = set(Path("/proc/cpuinfo").read_text().split())
+    except OSError:
+        return None
+    cap = re.search(r"--xla_cpu_max_isa=(\w+)", os.environ.get("XLA_FLAGS", ""))
+    if cap and cap.group(1).upper() != "AVX512":
+        return "avx2" if cap.group(1).upper() == "AVX2" and "avx2" in flags else None
+    if "avx512f" in flags:
+        return "avx512"
+    return "avx2" if "avx2" in flags else None
+
+
+#: The records' file suffix for each instruction set they were made on.
+RECORDED = {"avx512": "", "avx2": "-avx2"}
+
+
 def _reference(preset: str) -> pd.DataFrame:
-    name = "reference-grid.csv" if preset == "paper" else f"reference-grid-{preset}.csv"
-    frame = pd.read_csv(DATA / name, float_precision="round_trip").rename(columns=OLD_NAMES)
+    isa = host_isa()
+    if isa not in RECORDED:
+        pytest.skip(f"no reference records for this host's instruction set ({isa or 'unknown'})")
+    stem = "reference-grid" if preset == "paper" else f"reference-grid-{preset}"
+    frame = pd.read_csv(DATA / f"{stem}{RECORDED[isa]}.csv", float_precision="round_trip")
+    frame = frame.rename(columns=OLD_NAMES)
     return frame.sort_values(KEYS).reset_index(drop=True)
 
 
