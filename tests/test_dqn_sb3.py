@@ -25,6 +25,10 @@ pytestmark = pytest.mark.slow  # SB3 trains in PyTorch, step by step
 torch.set_num_threads(1)
 
 SEEDS, EPISODES, WINDOW = 8, 200, slice(100, 200)
+#: The zoo's settings with a 64x64 network and half its gradient steps, for both sides: SB3's
+#: time goes to its per-step Python, so this halves the check's cost; it still learns (about
+#: 22 to 80 over the 200 episodes on either side).
+COMPARED = DQNConfig(hidden=(64, 64), gradient_steps=64)
 
 
 def _sb3_returns(seed: int, config: DQNConfig) -> np.ndarray:
@@ -43,11 +47,11 @@ def _sb3_returns(seed: int, config: DQNConfig) -> np.ndarray:
 
 
 def test_jax_dqn_learns_as_sb3s_dqn():
-    """Mean return over episodes 100-200, per run, 8 seeds each: the two 95% bootstrap CIs of
-    the mean overlap (they differ in their random streams and initialisation draws only)."""
-    config = DQNConfig()
-    sb3 = np.stack([_sb3_returns(seed, config) for seed in range(SEEDS)])
-    ours = train(paper_runs("cartpole", "dqn", range(SEEDS), EPISODES)).returns
+    """Mean return over episodes 100-200, per run, 8 seeds each, the same settings on both
+    sides (:data:`COMPARED`): the two 95% bootstrap CIs of the mean overlap (they differ in
+    their random streams and initialisation draws only)."""
+    sb3 = np.stack([_sb3_returns(seed, COMPARED) for seed in range(SEEDS)])
+    ours = train(paper_runs("cartpole", "dqn", range(SEEDS), EPISODES, dqn=COMPARED)).returns
     theirs, mine = bootstrap_mean(sb3[:, WINDOW].mean(1)), bootstrap_mean(ours[:, WINDOW].mean(1))
     assert theirs.low <= mine.high and mine.low <= theirs.high, (theirs, mine)
     assert mine.mean > ours[:, :50].mean() + 5  # and it does learn
