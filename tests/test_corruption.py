@@ -148,3 +148,84 @@ def test_a_noisy_run_gives_the_same_numbers_alone_and_in_a_batch():
     assert len({tuple(r) for r in together.returns}) > 1
     plain = train(maze.runs(configure("dt", maze), (3,), 12, (4,)))
     assert not np.array_equal(plain.returns[0], alone.returns[0])
+
+
+def _corridor_maze():
+    """A perfect 3x3 maze: (0,0) E (1,0) E (2,0) S (2,1) S (2,2), the exit; from (0,0) also
+    S (0,1) E (1,1), and (0,1) S (0,2) E (1,2). Moves to the exit: (1,2) is the farthest (7)."""
+    from dtguided.envs.maze import MazeParams
+
+    n, s, e, w = 0, 1, 2, 3
+    openings = np.zeros((3, 3, 4), dtype=bool)
+    for (x, y), a, (nx, ny), b in [
+        ((0, 0), e, (1, 0), w),
+        ((1, 0), e, (2, 0), w),
+        ((2, 0), s, (2, 1), n),
+        ((2, 1), s, (2, 2), n),
+        ((0, 0), s, (0, 1), n),
+        ((0, 1), e, (1, 1), w),
+        ((0, 1), s, (0, 2), n),
+        ((0, 2), e, (1, 2), w),
+    ]:
+        openings[y, x, a] = openings[ny, nx, b] = True
+    return MazeParams(jnp.asarray(openings), jnp.int32(3))
+
+
+def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_paths):
+    """Hand-worked on the corridor maze (at level 1 the goal is (1, 2), 7 moves from the exit);
+    level 0 is the exit itself: the true utility; on random mazes the goal's distance from the
+    exit is round(P * D) by BFS (the independent reference), the same for the same seed."""
+    maze, params = get_problem("maze"), _corridor_maze()
+    at_start = jnp.array([0, 0])
+    u = maze.utility_named("maze-euclidean/wrong-goal@1")
+    # From (0, 0): N and W are walls; E leads to (1, 0), 2 from (1, 2); S to (0, 1), sqrt 2.
+    # The shortest path to (1, 2) is S S E: 3 moves from here, 2 after S, 4 after E.
+    np.testing.assert_allclose(
+        u(u.run_belief(params, 0), at_start, params), [0, 1 / np.sqrt(2), 1 / 2, 0], rtol=1e-6
+    )
+    perfect = maze.utility_named("maze-shortest-path/wrong-goal@1")
+    np.testing.assert_array_equal(
+        perfect(perfect.run_belief(params, 0), at_start, params), [-3, -2, -4, -3]
+    )
+    learned = maze.utility_named("maze-manhattan-learned-walls/wrong-goal@1")
+    belief = learned.run_belief(params, 0)  # no walls known yet: only the border
+    np.testing.assert_allclose(
+        learned(belief, at_start, params), [0, 1 / 2.001, 1 / 2.001, 0], rtol=1e-6
+    )
+    for name in maze.utilities():
+        true, zero = maze.utilities()[name], maze.utility_named(f"{name}/wrong-goal@0")
+        for cell in ([0, 0], [1, 1], [2, 1]):
+            obs = jnp.array(cell)
+            np.testing.assert_array_equal(
+                zero(zero.run_belief(params, 5), obs, params),
+                true(true.run_belief(params, 5), obs, params),
+            )
+    env = maze.env((6,))
+    goals = set()
+    for seed in range(6):
+        params = maze.params(env, 6, seed)
+        from_exit = shortest_paths(np.asarray(params.openings)[:6, :6], start=(5, 5))
+        farthest = max(len(path) for path in from_exit.values())
+        for level in (0.5, 1.0):
+            from dtguided.problems.maze import wrong_goal
+
+            key = jax.random.key(seed)
+            goal = tuple(int(v) for v in wrong_goal(params, key, level))
+            assert len(from_exit[goal]) == round(level * farthest), (seed, level, goal)
+            assert goal == tuple(int(v) for v in wrong_goal(params, key, level))
+            goals.add(goal)
+    assert len(goals) > 3
+
+
+def test_wrong_goal_trains_on_a_maze_and_is_refused_where_there_is_no_goal(capsys):
+    argv = ["train", "--agent", "dt", "--utility-corruption", "wrong-goal", "--seeds", "2"]
+    assert cli.main([*argv, "--env", "maze", "--maze-size", "3", "--episodes", "3"]) == 0
+    assert "first 3 episodes:" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([*argv, "--env", "cartpole", "--episodes", "3"])
+    assert exit_info.value.code == 2
+    assert "'wrong-goal' moves a goal that cartpole's utilities do not have" in (
+        capsys.readouterr().err
+    )
+    with pytest.raises(ValueError, match="moves a problem's goal"):
+        corrupt(FIXED, Corruption("wrong-goal"))

@@ -11,6 +11,10 @@ corrupted utility is a fixed (wrong) heuristic, the same for the same seed:
 - ``noisy`` at level P: ``U`` plus Gaussian noise of P times U's spread in that state (max -
   min over the actions), drawn once per state: a state where the utility has no preference
   stays flat.
+- ``wrong-goal`` at level P (problems whose utility aims at a goal: the mazes): the same
+  utility aimed at a wrong goal, drawn per run P of the way from the exit to the farthest cell
+  (``problems.maze.wrong_goal``); the problem builds it (``Problem.wrong_goal``), since only
+  it knows where its goal is.
 
 "Per state" means per observation: the draws are keyed by the observation's bits and the
 run's seed. The belief of the wrapped utility (learned walls, say) is kept and revised as it
@@ -27,7 +31,7 @@ import jax.numpy as jnp
 
 from dtguided.guidance.utilities import Utility
 
-CORRUPTIONS = ("none", "inverted", "shuffled", "noisy")
+CORRUPTIONS = ("none", "inverted", "shuffled", "noisy", "wrong-goal")
 #: Keeps a run's corruption draws apart from its other random streams.
 CORRUPTION_STREAM = 0x636F7272
 
@@ -136,6 +140,11 @@ def corrupt(utility: Utility, corruption: Corruption) -> Utility:
     run by ``Utility.per_run`` (the training loop's seed) and fixed for the run."""
     if corruption.kind == "none":
         return utility
+    if corruption.kind == "wrong-goal":
+        raise ValueError(
+            "utility corruption 'wrong-goal' moves a problem's goal: build it with the "
+            "problem's utility_named('NAME/wrong-goal@P') (or its wrong_goal)"
+        )
 
     def init(env_params: Any):
         return utility.init(env_params), jax.random.key(0)

@@ -86,8 +86,9 @@ def stateless(
 
 
 def check_utility(utility: Utility, obs: jax.Array, env_params: Any, num_actions: int) -> None:
-    """Raise a one-line ValueError if ``utility`` does not return one finite value per action."""
-    belief = utility.init(env_params)
+    """Raise a one-line ValueError if ``utility`` does not return one finite value per action
+    (in a run of seed 0's belief)."""
+    belief = utility.run_belief(env_params, 0)
     try:
         shape = jax.eval_shape(lambda: utility(belief, obs, env_params)).shape
     except Exception as error:  # the user's function failed to trace: say which one

@@ -100,7 +100,18 @@ class Problem:
             )
         if not corruption:
             raise ValueError(f"utility name {name!r}: no corruption after the '/'")
-        return corrupt(utilities[base], parse(corruption))
+        wrong = parse(corruption)
+        if wrong.kind == "wrong-goal":
+            return self.wrong_goal(base, wrong.level)
+        return corrupt(utilities[base], wrong)
+
+    def wrong_goal(self, name: str, level: float) -> Utility:
+        """Utility ``name`` aimed at a wrong goal at ``level`` in [0, 1] (``--utility-corruption
+        wrong-goal``): only a problem whose utilities aim at a goal can move it."""
+        raise ValueError(
+            f"utility corruption 'wrong-goal' moves a goal that {self.name}'s utilities do not "
+            "have (it is for the mazes); use inverted, shuffled or noisy"
+        )
 
     def missing(self) -> str | None:
         """What to install where the problem needs an optional extra that is missing."""
