@@ -42,6 +42,7 @@ def test_checkpoint_episodes():
         checkpoint_episodes(10, 0)
 
 
+@pytest.mark.slow
 def test_the_file_holds_the_training_networks(saved):
     """The final networks are the training program's own, checkpoint 0 the fresh init, and
     the clock is that of the iteration in which the episode count was reached."""
@@ -65,6 +66,7 @@ def test_the_file_holds_the_training_networks(saved):
 JOB_STEPS = 2048  # the rollout length: checkpoints fall at iteration ends
 
 
+@pytest.mark.slow
 def test_a_reloaded_agent_acts_as_at_the_end_of_training(saved):
     """Same key, same actions: the reloaded agent against the method's own decision from the
     trained weights and the run's final clock."""
@@ -89,6 +91,7 @@ def test_a_reloaded_agent_acts_as_at_the_end_of_training(saved):
             assert actions == [reloaded.act(obs, key) for key in keys]
 
 
+@pytest.mark.slow
 def test_greedy_evaluation_against_a_hand_run_loop(saved):
     """Greedy returns against a plain Python loop over env.reset/env.step (the maze and the
     paper's known-walls utility are deterministic)."""
@@ -108,6 +111,7 @@ def test_greedy_evaluation_against_a_hand_run_loop(saved):
         np.testing.assert_allclose(evaluation.returns[run], total, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_evaluation_is_the_same_for_the_same_seed_and_apart_from_training(saved):
     _, agents = saved
     first = evaluate(agents, 4, guidance_weight=0.5, checkpoint=3)
@@ -118,6 +122,7 @@ def test_evaluation_is_the_same_for_the_same_seed_and_apart_from_training(saved)
         evaluate(agents, 4, checkpoint=4)
 
 
+@pytest.mark.slow
 def test_render_frames_are_the_envs_own_renders(saved):
     """Each frame of an episode is the Gymnasium env's rgb_array render of that state, but for
     the shading of the cells already visited."""
@@ -249,6 +254,7 @@ def test_train_evaluate_render_from_the_command_line(tmp_path, capsys):
     assert agent.seed == 1 and agent.act(np.array([0, 0]), jax.random.key(0)) in range(4)
 
 
+@pytest.mark.slow
 def test_options_and_a_per_run_belief_survive_the_file(tmp_path):
     """A corrupted utility (its belief holds PRNG keys) and a prior option (a dataclass) are
     rebuilt from the file: the agent uses the run's own belief and the option's prior."""

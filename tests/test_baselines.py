@@ -31,6 +31,7 @@ from dtguided.problems import get_problem
 SEEDS = range(8)
 
 
+@pytest.mark.slow
 def test_fper_priorities_counts_and_weights_by_hand():
     config = FPERConfig(mu=0.9, alpha=0.6, beta=0.4, eps=0.01)
     replay = fresh_replay(4, config.alpha)
@@ -202,6 +203,7 @@ def test_unknown_preset():
         configure("ppo", get_problem("cartpole"), "sb3")
 
 
+@pytest.mark.slow
 def test_original_code_treats_truncation_as_termination():
     returns = {}
     for preset in PRESETS:

@@ -78,6 +78,7 @@ def test_help_texts_are_formatted(capsys):
             assert "95% bootstrap" in " ".join(text.split())
 
 
+@pytest.mark.slow
 def test_train_writes_episodes_and_run(tmp_path):
     out = tmp_path / "run"
     result = subprocess.run(
@@ -165,6 +166,7 @@ def test_reproduce_bad_input_exits_2(args, message, capsys, tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_named_utility_replaces_the_presets(capsys):
     """``--utility maze-shortest-path``: the DT agent with the perfect heuristic walks the
     shortest path far more often than with the paper's Euclidean one (10x10 maze, 4 runs)."""

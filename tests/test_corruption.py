@@ -41,6 +41,7 @@ def test_inverted_scales_by_one_minus_twice_the_level():
     )
 
 
+@pytest.mark.slow
 def test_shuffled_permutes_the_actions_of_a_share_of_the_states():
     full = corrupt_values(Corruption("shuffled", 1.0), VALUES, KEY, OBS)
     assert sorted(np.asarray(full).tolist()) == sorted(np.asarray(VALUES).tolist())
@@ -96,6 +97,7 @@ def test_the_maze_utility_by_its_corrupted_name_keeps_its_belief_and_walls():
         maze.utility_named("maze-euclidean/upside-down")
 
 
+@pytest.mark.slow
 def test_train_with_an_inverted_utility_and_the_flags_errors(capsys):
     assert (
         cli.main(
@@ -136,6 +138,7 @@ def test_a_corruption_of_a_corruption_draws_per_seed_too():
     assert not np.allclose(first, second)
 
 
+@pytest.mark.slow
 def test_a_noisy_run_gives_the_same_numbers_alone_and_in_a_batch():
     from dtguided.algos import configure, train
 
@@ -171,6 +174,7 @@ def _corridor_maze():
     return MazeParams(jnp.asarray(openings), jnp.int32(3))
 
 
+@pytest.mark.slow
 def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_paths):
     """Hand-worked on the corridor maze (at level 1 the goal is (1, 2), 7 moves from the exit);
     level 0 is the exit itself: the true utility; on random mazes the goal's distance from the

@@ -109,6 +109,7 @@ def test_the_rules():
     assert bool(ts.truncated) and not bool(ts.terminated)
 
 
+@pytest.mark.slow
 def test_reset_draws_minigrids_layouts():
     size = 8
     env = DoorKey(size)
@@ -143,6 +144,7 @@ def _shortest(env: DoorKey, start: DoorKeyState) -> int:
     raise AssertionError("the goal is unreachable")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", [5, 6])
 def test_the_utility_is_the_plans_cost_to_go_and_its_argmax_is_a_shortest_path(size):
     env = DoorKey(size)

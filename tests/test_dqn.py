@@ -39,6 +39,7 @@ def test_td_target_and_huber_loss_by_hand():
     assert float(dqn.loss(online, target, batch, 0.9)) == pytest.approx(expected, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_the_ring_buffer_wraps_around_and_samples_filled_slots():
     replay = dqn.empty_replay(5, (1,), jnp.float32)
 
@@ -76,6 +77,7 @@ def test_epsilon_greedy_logits_are_the_mixture():
     np.testing.assert_allclose(probs, [0.2 * 0.5, 0.8 + 0.2 * 0.25, 0.2 * 0.25], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_target_network_follows_sb3s_interval():
     """Copied at the first update after each multiple of the interval, kept otherwise."""
     config = dqn.DQNConfig(

@@ -45,6 +45,7 @@ def test_cartpole_reset_is_uniform_in_bounds():
     assert np.all(np.abs(np.asarray(obs).mean(axis=0)) < 0.005)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("size", [2, 3, 5, 8, 12, 16, 32, 64])
 def test_generated_mazes_are_perfect(size, shortest_paths):
     for seed in range(10):

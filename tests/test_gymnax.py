@@ -35,6 +35,7 @@ def test_a_missing_gymnax_is_named_with_its_extra(monkeypatch, capsys, tmp_path)
 gymnax = pytest.importorskip("gymnax")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", GYMNAX_PROBLEMS)
 def test_the_adapter_steps_like_gymnax(name):
     """Along a trajectory of Gymnax's auto-resetting ``step`` (random actions), the adapter

@@ -83,6 +83,7 @@ def test_jsrl_hands_over_at_ceil_w_times_the_horizon():
         np.testing.assert_allclose(decision.logits, expected, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_an_update_on_guide_steps_only_leaves_the_network_unchanged():
     problem = get_problem("cartpole")
     # w held at 1: the guide acts the first 100 steps of every (100-step-capped) episode.

@@ -86,6 +86,7 @@ def _collect(kind: str, steps: int = 64, **changes):
     return state, jax.tree.map(lambda *x: jnp.stack(x), *transitions)
 
 
+@pytest.mark.slow
 def test_stored_guidance_makes_the_first_ratio_one():
     state, rollout = _collect("dt-ppo", update_guidance="stored")
     assert float(jnp.abs(rollout.guidance).max()) > 0.1  # the guidance was really on
@@ -125,6 +126,7 @@ def test_ppo_loss_clips_the_ratio_by_hand():
     assert float(loss) == pytest.approx(-1.1, rel=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 7, 64, 2048, 50_000])
 def test_permutation_is_jax_permutation_bitwise(n):
     keys = jax.random.split(jax.random.key(3), 20)

@@ -15,6 +15,7 @@ from dtguided.guidance import stateless
 from dtguided.problems import get_problem
 
 
+@pytest.mark.slow
 def test_nan_utility_is_reported_with_its_observation():
     def drifting(obs, params):  # finite at the start, NaN once the cart has moved right
         angle = obs[2] / 0.209
@@ -29,6 +30,7 @@ def test_nan_utility_is_reported_with_its_observation():
         train(runs)
 
 
+@pytest.mark.slow
 def test_diverging_weights_stop_training_with_the_step():
     method = PPO(PPOConfig(learning_rate=1e38, max_grad_norm=1e38))
     with pytest.raises(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dtguided.analysis.report import build
 from dtguided.experiments.store import CellData, CellKey, Store
@@ -39,6 +40,7 @@ def _claims_rows(tmp_path, guided: np.ndarray, baseline: np.ndarray) -> list[lis
     return claims.tables[0].rows
 
 
+@pytest.mark.slow
 def test_a_gain_is_reported_only_away_from_the_worst_return(tmp_path):
     rng = np.random.default_rng(0)
     near_worst = -1.0 + np.abs(rng.normal(0.0, 0.02, (20, 60)))  # PPO stuck at about -0.98
@@ -63,6 +65,7 @@ def _claims(tmp_path, *variants: int):
     return next(s for s in sections if s.title.startswith("The headline claims"))
 
 
+@pytest.mark.slow
 def test_the_papers_claims_are_judged_on_the_papers_cells_only(tmp_path):
     """A gain on the 5x5 maze judges the paper's claim; on a 16x16 maze (the beyond study's)
     a gain is tabled but judges nothing, alone or beside the paper's cells."""
@@ -77,6 +80,7 @@ def test_the_papers_claims_are_judged_on_the_papers_cells_only(tmp_path):
     assert any("not tested" in text for text in beyond.text)
 
 
+@pytest.mark.slow
 def test_the_phases_table_and_the_optimality_gap_on_known_returns(tmp_path):
     # Runs of 120 episodes: 0 for the first 60, then 1 (PPO), and 0.5 throughout (KL PPO).
     ppo = np.concatenate([np.zeros((10, 60)), np.ones((10, 60))], axis=1) - 1.0

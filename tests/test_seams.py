@@ -113,6 +113,7 @@ def _dtguided(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_a_plugin_problem_and_method_are_listed():
     listing = _dtguided("list").stdout
     assert "corridor     Corridor  length 3..200 (--corridor-length" in listing
@@ -148,6 +149,7 @@ def test_a_plugin_problem_trains_from_the_command_line(tmp_path):
         assert float(row["return"]) == pytest.approx(1 - (length - 2) / cap, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_methods_refuse_problems_they_cannot_use():
     result = _dtguided("train", "--env", "corridor", "--agent", "il-ppo", check=False)
     assert result.returncode == 2
@@ -215,6 +217,7 @@ INSERT INTO episodes VALUES ('c1-7', 0, 0.25, 20, 0.998, 20, 0.1),
 """
 
 
+@pytest.mark.slow
 def test_a_version_1_store_is_refused_read_only_and_migrated_by_command(tmp_path):
     con = duckdb.connect(str(tmp_path / "results.duckdb"))
     con.execute(_VERSION_1)
@@ -262,6 +265,7 @@ def test_run_notes_are_stored_per_run(tmp_path):
     assert runs["variant"].isna().all() and runs["seed"].tolist() == [3, 4]
 
 
+@pytest.mark.slow
 def test_a_broken_plugin_is_one_line_and_exit_2(tmp_path):
     broken = tmp_path / "broken.py"
     broken.write_text("def oops(:\n")
@@ -358,6 +362,7 @@ def test_maze_sizes_share_an_env_per_size_bucket():
     assert [setting(job)[1].max_size for job in planned] == [3, 12, 20]
 
 
+@pytest.mark.slow
 def test_a_store_holding_a_cell_of_another_configuration_is_refused(tmp_path):
     """Resuming into a store whose DT agent cell has other seeds (or another configuration:
     an earlier default) would leave two cells the report cannot tell apart: refused."""

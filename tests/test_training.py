@@ -51,6 +51,7 @@ def test_guidance_beats_ppo_early_on_a_5x5_maze():
     assert guided.mean() - ppo.mean() >= 0.2, (guided.mean(), ppo.mean())
 
 
+@pytest.mark.slow
 def test_dt_agent_on_cartpole_sits_near_the_paper():
     dt = train(paper_runs("cartpole", "dt", SEEDS, 50)).returns
     assert 30 <= dt.mean() <= 60  # the paper's DT curve: about 42
