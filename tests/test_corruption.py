@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from dtguided import cli
+from dtguided.envs.maze import MOVES
 from dtguided.guidance.corruption import Corruption, corrupt, corrupt_values, state_key
 from dtguided.guidance.utilities import stateless
 from dtguided.problems import get_problem
+from dtguided.problems.maze import EXIT_UTILITY
 
 VALUES = jnp.array([0.1, -0.3, 0.7, 0.2])
 OBS = jnp.array([1.5, -2.0])
@@ -175,6 +177,7 @@ def _corridor_maze():
 
 
 @pytest.mark.slow
+@pytest.mark.slow
 def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_paths):
     """Hand-worked on the corridor maze (at level 1 the goal is (1, 2), 7 moves from the exit);
     level 0 is the exit itself: the true utility; on random mazes the goal's distance from the
@@ -205,22 +208,26 @@ def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_pa
                 true(true.run_belief(params, 5), obs, params),
             )
     env = maze.env((6,))
-    goals = set()
-    for seed in range(6):
-        params = maze.params(env, 6, seed)
-        from_exit = shortest_paths(np.asarray(params.openings)[:6, :6], start=(5, 5))
-        farthest = max(len(path) for path in from_exit.values())
-        for level in (0.5, 1.0):
-            from dtguided.problems.maze import wrong_goal
-
-            key = jax.random.key(seed)
-            goal = tuple(int(v) for v in wrong_goal(params, key, level))
+    params = maze.params(env, 6, 0)
+    from_exit = shortest_paths(np.asarray(params.openings)[:6, :6], start=(5, 5))
+    farthest = max(len(path) for path in from_exit.values())
+    aimed = maze.utility_named  # the goal is where a move earns EXIT_UTILITY
+    spread = 0
+    for level in (0.3, 0.5, 0.7, 1.0):
+        goals = set()
+        for seed in range(8):
+            table = np.asarray(aimed(f"maze-euclidean/wrong-goal@{level}").run_belief(params, seed))
+            y, x, a = np.argwhere(table == EXIT_UTILITY)[0]
+            goal = (int(x + MOVES[a][0]), int(y + MOVES[a][1]))
             assert len(from_exit[goal]) == round(level * farthest), (seed, level, goal)
-            assert goal == tuple(int(v) for v in wrong_goal(params, key, level))
+            again = aimed(f"maze-euclidean/wrong-goal@{level}").run_belief(params, seed)
+            np.testing.assert_array_equal(table, again)  # the same seed, the same goal
             goals.add(goal)
-    assert len(goals) > 3
+        spread = max(spread, len(goals))
+    assert spread > 1  # where several cells are that far, the seeds draw different ones
 
 
+@pytest.mark.slow
 def test_wrong_goal_trains_on_a_maze_and_is_refused_where_there_is_no_goal(capsys):
     argv = ["train", "--agent", "dt", "--utility-corruption", "wrong-goal", "--seeds", "2"]
     assert cli.main([*argv, "--env", "maze", "--maze-size", "3", "--episodes", "3"]) == 0

@@ -102,9 +102,13 @@ def test_a_clash_of_configurations_is_refused_and_nothing_is_written(tmp_path, c
     for now, then in zip(_contents(ours), before, strict=True):
         pd.testing.assert_frame_equal(now, then)
     # two sources that clash with each other: no store is created at all
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exit_:
         main(["merge", str(tmp_path / "new"), str(ours), str(theirs)])
-    assert not (tmp_path / "new").exists()
+    assert exit_.value.code == 2 and not (tmp_path / "new").exists()
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(SystemExit) as exit_:  # DIR a file: exit 2, the file left as it was
+        main(["merge", str(tmp_path / "a-file"), str(ours)])
+    assert exit_.value.code == 2 and (tmp_path / "a-file").read_text() == ""
 
 
 @pytest.mark.parametrize("problem", ["missing", "itself"])
@@ -117,3 +121,12 @@ def test_a_missing_source_or_the_store_itself_exits_2(tmp_path, capsys, problem)
     message = capsys.readouterr().err.strip().splitlines()[-1]
     assert ("no results store" if problem == "missing" else "into itself") in message
     assert (ours / STORE_NAME).is_file()
+
+
+def test_a_store_migrated_from_the_first_schema_keeps_the_merge_for_reading(tmp_path):
+    source = _store(tmp_path / "old", _cell("ppo", 3))
+    with Store(source) as store:
+        store.con.execute("INSERT INTO meta VALUES ('migrated_from', '1')")
+    with Store(tmp_path / "merged") as store:
+        store.merge([source])
+        assert not store.resumable  # its cell keys describe the old code, as the source's

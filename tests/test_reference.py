@@ -52,7 +52,7 @@ def host_isa() -> str | None:
     except OSError:
         return None
     cap = re.search(r"--xla_cpu_max_isa=(\w+)", os.environ.get("XLA_FLAGS", ""))
-    if cap and cap.group(1).upper() != "AVX512":
+    if cap and not cap.group(1).upper().startswith(("AVX512", "AMX")):
         return "avx2" if cap.group(1).upper() == "AVX2" and "avx2" in flags else None
     if "avx512f" in flags:
         return "avx512"

@@ -389,8 +389,8 @@ def _add_store_commands(commands) -> None:
         description="Copy into DIR/results.duckdb (created if needed) every cell of each "
         "SOURCE store that DIR lacks, with its runs, episodes, evaluations and saved agents: a "
         "study run in parts (on several machines, or resumed elsewhere) becomes one store for "
-        "report and reproduce. A cell that DIR holds from another configuration, seeds or "
-        "episodes is refused, and nothing of that source is merged.",
+        "report and reproduce. Two stores holding the same cell from different "
+        "configurations, seeds or episodes are refused, and then nothing is merged.",
     )
     merge.add_argument("dir", type=Path, metavar="DIR", help="the folder of the merged store")
     merge.add_argument(
@@ -895,7 +895,7 @@ def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             outcome = store.merge(args.sources)
             hashes = store.cells()["cell_hash"].tolist()
     except (ValueError, StoreError) as error:
-        if created:  # nothing written: not even an empty store
+        if created and args.dir.is_dir():  # nothing written: not even an empty store
             target.unlink(missing_ok=True)
             target.with_name(f"{STORE_NAME}.wal").unlink(missing_ok=True)
             if made_dir and args.dir.is_dir() and not any(args.dir.iterdir()):

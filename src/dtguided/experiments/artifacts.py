@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import zipfile
 from collections.abc import Sequence
@@ -115,8 +116,12 @@ def copy_agents(source: Path, folder: Path, cell_hashes: Sequence[str]) -> int:
         with tempfile.NamedTemporaryFile(
             dir=ours.parent, prefix=f".{ours.name}.", suffix=".npz", delete=False
         ) as handle:
-            handle.write(theirs.read_bytes())
-        os.replace(handle.name, ours)
+            part = Path(handle.name)
+        try:
+            shutil.copyfile(theirs, part)
+            os.replace(part, ours)
+        finally:
+            part.unlink(missing_ok=True)
         copied += 1
     return copied
 

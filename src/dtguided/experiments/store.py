@@ -398,16 +398,22 @@ class Store:
         sessions, gathered into one store. Returns, per source, the names of the cells copied
         and of those already here. Refused, with nothing written, when two of the stores hold
         a cell of the same problem, variant, method and preset from another configuration,
-        seeds or episodes (the report could not tell them apart)."""
+        seeds or episodes (the report could not tell them apart). A cell already here is kept
+        as it is (with its evaluations): the same key from another machine type may hold other
+        bits (``docs/guarantees.md``). A source migrated from schema 1 makes this store one
+        for reading too (its cell keys describe the old code)."""
         names = [f"source_{i}" for i in range(len(sources))]
+        migrated = False
         for source in sources:
             if (Path(source) / STORE_NAME).resolve() == self.file.resolve():
                 raise StoreError(f"cannot merge results store {str(self.file)!r} into itself")
-            with Store(source, read_only=True):  # its schema version, with a clear refusal
-                pass
-        for name, source in zip(names, sources, strict=True):
-            self.con.execute(f"ATTACH ? AS {name} (READ_ONLY)", [str(Path(source) / STORE_NAME)])
+            with Store(source, read_only=True) as theirs:  # its schema, with a clear refusal
+                migrated |= not theirs.resumable
         try:
+            for name, source in zip(names, sources, strict=True):
+                self.con.execute(
+                    f"ATTACH ? AS {name} (READ_ONLY)", [str(Path(source) / STORE_NAME)]
+                )
             catalogs = ["cells", *(f"{name}.cells" for name in names)]
             clashes = [
                 row
@@ -424,14 +430,20 @@ class Store:
             self.con.begin()
             try:
                 outcome = [self._copy_new_cells(name) for name in names]
+                if migrated:  # old cell keys: the merged store is for reading, as its source
+                    self.con.execute(
+                        "INSERT INTO meta VALUES ('migrated_from', '1') ON CONFLICT DO NOTHING"
+                    )
                 self.con.commit()
             except BaseException:
                 self.con.rollback()
                 raise
             return outcome
+        except duckdb.Error as error:
+            raise StoreError(f"could not merge into {str(self.file)!r}: {error}") from error
         finally:
             for name in names:
-                self.con.execute(f"DETACH {name}")
+                self.con.execute(f"DETACH DATABASE IF EXISTS {name}")
 
     def _clashes(self, ours: str, theirs: str) -> list[tuple]:
         return self.con.execute(

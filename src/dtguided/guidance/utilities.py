@@ -35,7 +35,9 @@ def _keep_belief(
 class Utility:
     """``fn(belief, obs, env_params) -> [num_actions]`` with an optional learned belief.
 
-    ``init(env_params)`` gives the belief at the start of a run; ``update(belief, obs, action,
+    ``run_belief(env_params, seed)`` gives the belief at the start of a run: ``init(env_params)``,
+    then ``per_run`` with the run's key where the utility draws something per run (before
+    that, ``init``'s value may be only what ``per_run`` needs); ``update(belief, obs, action,
     next_obs, env_params)`` revises it after every step (next_obs before any reset).
 
     Two optional facts about the values, for the methods that read more into them than a

@@ -114,6 +114,8 @@ def _keep_params(params: MazeParams) -> MazeParams:
 
 
 def _wrong_goal_name(name: str, level: float) -> str:
+    if not 0 <= level <= 1:
+        raise ValueError(f"wrong-goal level must be in [0, 1], got {level}")
     return f"{name}/wrong-goal@{level_text(level)}"
 
 
@@ -129,7 +131,7 @@ def maze_utility(
     ``walls="learned"`` knows only the grid's border and learns an internal wall when a move
     leaves the agent in place, keeping that knowledge across episodes (the authors' code).
     A move onto the exit gets :data:`EXIT_UTILITY`. ``wrong_goal``: a level in [0, 1], the
-    same utility aimed at a wrong goal instead of the exit (:func:`wrong_goal`).
+    same utility aimed at a wrong goal instead of the exit (:func:`wrong_goal_cell`).
     """
     name = f"maze-{distance}"
     if walls == "known":
@@ -232,7 +234,7 @@ def shortest_path_utility(wrong_goal: float | None = None) -> Utility:
     return _table_utility("maze-shortest-path", _shortest_path_table, wrong_goal)
 
 
-def wrong_goal(params: MazeParams, key: jax.Array, level: float) -> jax.Array:
+def wrong_goal_cell(params: MazeParams, key: jax.Array, level: float) -> jax.Array:
     """A wrong goal ``(x, y)``: a cell drawn by ``key`` uniformly among those
     ``round(level * D)`` moves from the exit, ``D`` the farthest cell's (level 0: the exit
     itself; 1: a farthest cell). The distances along a shortest path to a farthest cell take
@@ -248,7 +250,7 @@ def wrong_goal(params: MazeParams, key: jax.Array, level: float) -> jax.Array:
 
 def _aim(params: MazeParams, key: jax.Array, level: float) -> jax.Array:
     """The run's wrong goal, from its key (a stream of its own)."""
-    return wrong_goal(params, jax.random.fold_in(key, CORRUPTION_STREAM), level)
+    return wrong_goal_cell(params, jax.random.fold_in(key, CORRUPTION_STREAM), level)
 
 
 def authors_utility(wrong_goal: float | None = None) -> Utility:
@@ -291,12 +293,15 @@ class MazeProblem(Problem):
         return {**super().utilities(), perfect.name: perfect}
 
     def wrong_goal(self, name: str, level: float) -> Utility:
-        """Any of :meth:`utilities`, aimed at a wrong goal drawn per run (:func:`wrong_goal`)."""
+        """Any of :meth:`utilities`, aimed at a wrong goal drawn per run
+        (:func:`wrong_goal_cell`)."""
         aimed = {
             "maze-euclidean": lambda: maze_utility(wrong_goal=level),
             "maze-manhattan-learned-walls": lambda: authors_utility(level),
             "maze-shortest-path": lambda: shortest_path_utility(level),
         }
+        if name not in aimed:
+            raise ValueError(f"utility {name!r} of the maze has no goal to move")
         return aimed[name]()
 
     def expert(self, env: Maze, ppo: PPOConfig) -> Expert:
