@@ -177,7 +177,6 @@ def _corridor_maze():
 
 
 @pytest.mark.slow
-@pytest.mark.slow
 def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_paths):
     """Hand-worked on the corridor maze (at level 1 the goal is (1, 2), 7 moves from the exit);
     level 0 is the exit itself: the true utility; on random mazes the goal's distance from the
