@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dtguided.cache import JAX_CACHE_VARIABLE, compilation_cache
-from dtguided.envs.maze import MOVES
+from dtguided.envs.maze import MOVES, MazeParams
 
 
 def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:
@@ -25,6 +25,28 @@ def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:
                 paths[(x + dx, y + dy)] = [*paths[(x, y)], a]
                 queue.append((x + dx, y + dy))
     return paths
+
+
+def corridor_maze() -> MazeParams:
+    """A perfect 3x3 maze whose path to the exit is (0,0) E (1,0) E (2,0) S (2,1) S (2,2); from
+    (0,0) also S (0,1) E (1,1), and (0,1) S (0,2) E (1,2), the cell farthest from the exit (7
+    moves)."""
+    import jax.numpy as jnp
+
+    n, s, e, w = 0, 1, 2, 3
+    openings = np.zeros((3, 3, 4), dtype=bool)
+    for (x, y), a, (nx, ny), b in [
+        ((0, 0), e, (1, 0), w),
+        ((1, 0), e, (2, 0), w),
+        ((2, 0), s, (2, 1), n),
+        ((2, 1), s, (2, 2), n),
+        ((0, 0), s, (0, 1), n),
+        ((0, 1), e, (1, 1), w),
+        ((0, 1), s, (0, 2), n),
+        ((0, 2), e, (1, 2), w),
+    ]:
+        openings[y, x, a] = openings[ny, nx, b] = True
+    return MazeParams(jnp.asarray(openings), jnp.int32(3))
 
 
 @pytest.fixture(scope="session", autouse=True)

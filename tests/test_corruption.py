@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import corridor_maze
 
 from dtguided import cli
 from dtguided.envs.maze import MOVES
@@ -155,33 +156,12 @@ def test_a_noisy_run_gives_the_same_numbers_alone_and_in_a_batch():
     assert not np.array_equal(plain.returns[0], alone.returns[0])
 
 
-def _corridor_maze():
-    """A perfect 3x3 maze: (0,0) E (1,0) E (2,0) S (2,1) S (2,2), the exit; from (0,0) also
-    S (0,1) E (1,1), and (0,1) S (0,2) E (1,2). Moves to the exit: (1,2) is the farthest (7)."""
-    from dtguided.envs.maze import MazeParams
-
-    n, s, e, w = 0, 1, 2, 3
-    openings = np.zeros((3, 3, 4), dtype=bool)
-    for (x, y), a, (nx, ny), b in [
-        ((0, 0), e, (1, 0), w),
-        ((1, 0), e, (2, 0), w),
-        ((2, 0), s, (2, 1), n),
-        ((2, 1), s, (2, 2), n),
-        ((0, 0), s, (0, 1), n),
-        ((0, 1), e, (1, 1), w),
-        ((0, 1), s, (0, 2), n),
-        ((0, 2), e, (1, 2), w),
-    ]:
-        openings[y, x, a] = openings[ny, nx, b] = True
-    return MazeParams(jnp.asarray(openings), jnp.int32(3))
-
-
 @pytest.mark.slow
 def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_paths):
     """Hand-worked on the corridor maze (at level 1 the goal is (1, 2), 7 moves from the exit);
     level 0 is the exit itself: the true utility; on random mazes the goal's distance from the
     exit is round(P * D) by BFS (the independent reference), the same for the same seed."""
-    maze, params = get_problem("maze"), _corridor_maze()
+    maze, params = get_problem("maze"), corridor_maze()
     at_start = jnp.array([0, 0])
     u = maze.utility_named("maze-euclidean/wrong-goal@1")
     # From (0, 0): N and W are walls; E leads to (1, 0), 2 from (1, 2); S to (0, 1), sqrt 2.

@@ -8,10 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import corridor_maze
 
 from dtguided.algos.methods.dt import dt_logits
 from dtguided.envs import Maze
-from dtguided.envs.maze import MazeParams
 from dtguided.guidance import (
     LOG_FLOOR,
     GuidanceSchedule,
@@ -34,30 +34,13 @@ from dtguided.problems.maze import exit_distances, size_bucket
 N, S, E, W = 0, 1, 2, 3
 
 
-def _corridor_maze() -> MazeParams:
-    """A perfect 3x3 maze whose path to the exit is (0,0) E (1,0) E (2,0) S (2,1) S (2,2)."""
-    openings = np.zeros((3, 3, 4), dtype=bool)
-    for (x, y), a, (nx, ny), b in [
-        ((0, 0), E, (1, 0), W),
-        ((1, 0), E, (2, 0), W),
-        ((2, 0), S, (2, 1), N),
-        ((2, 1), S, (2, 2), N),
-        ((0, 0), S, (0, 1), N),
-        ((0, 1), E, (1, 1), W),
-        ((0, 1), S, (0, 2), N),
-        ((0, 2), E, (1, 2), W),
-    ]:
-        openings[y, x, a] = openings[ny, nx, b] = True
-    return MazeParams(jnp.asarray(openings), jnp.int32(3))
-
-
 def test_cartpole_utility_is_paper_eq1():
     u = cartpole_utility((), jnp.array([0.3, -1.0, 0.1, 2.0]), None)
     np.testing.assert_allclose(u, [-0.1 / 0.209, 0.1 / 0.209], rtol=1e-6)
 
 
 def test_maze_utility_known_walls_euclidean():
-    params = _corridor_maze()
+    params = corridor_maze()
     utility = maze_utility()
     table = utility.init(params)  # known walls: U of every cell, computed once
     u = utility(table, jnp.array([0, 0]), params)
@@ -67,13 +50,13 @@ def test_maze_utility_known_walls_euclidean():
 
 
 def test_maze_utility_manhattan_with_offset():
-    utility, params = maze_utility("manhattan", 0.001), _corridor_maze()
+    utility, params = maze_utility("manhattan", 0.001), corridor_maze()
     u = utility(utility.init(params), jnp.array([0, 0]), params)
     np.testing.assert_allclose(u, [0, 1 / 3.001, 1 / 3.001, 0], rtol=1e-6)
 
 
 def test_learned_walls_start_unknown_and_are_learned_by_bumping():
-    params = _corridor_maze()
+    params = corridor_maze()
     utility = maze_utility(walls="learned")
     belief = utility.init(params)
     at = jnp.array([1, 0])
