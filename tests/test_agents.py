@@ -130,7 +130,7 @@ def test_render_frames_are_the_envs_own_renders(saved):
     agent = agents.agent(1)
     frames, rewards = agent_episode(get_problem("maze"), agent, episode_keys(1, 1)[0])
     played = jax.tree.map(lambda x: x[0], agent.episodes(episode_keys(1, 1)))
-    env = gym.make("dtguided/Maze-v0", size=3, maze_seed=1, render_mode="rgb_array").unwrapped
+    env = gym.make("dtguided/Maze-v1", size=3, maze_seed=1, render_mode="rgb_array").unwrapped
     env.reset(seed=0)
     assert len(frames) == len(rewards) + 1
     for t, frame in enumerate(frames):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import random
+
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
@@ -9,7 +11,7 @@ import numpy as np
 import pytest
 
 from dtguided.envs import CartPole, Maze, generate_maze
-from dtguided.envs.maze import MOVES
+from dtguided.envs.maze import MOVES, OPPOSITE
 
 cartpole = CartPole()
 cartpole_step = jax.jit(cartpole.step)
@@ -46,23 +48,93 @@ def test_cartpole_reset_is_uniform_in_bounds():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("generator", ["gym-maze", "perfect"])
 @pytest.mark.parametrize("size", [2, 3, 5, 8, 12, 16, 32, 64])
-def test_generated_mazes_are_perfect(size, shortest_paths):
+def test_generated_mazes_are_connected_and_perfect_or_one_loop_short(
+    size, generator, shortest_paths
+):
+    loops = 0
     for seed in range(10):
-        openings = generate_maze(size, seed)
-        assert openings.sum() == 2 * (size * size - 1)  # each opening seen from both sides
+        openings = generate_maze(size, seed, generator)
+        passages = openings.sum() // 2  # each opening seen from both sides
+        assert passages == size * size - 1 or (generator == "gym-maze" and passages == size**2)
+        loops += passages == size * size
         assert len(shortest_paths(openings)) == size * size
         for y in range(size):
             for x in range(size):
                 for a, (dx, dy) in enumerate(MOVES):
                     if openings[y, x, a]:
                         assert 0 <= x + dx < size and 0 <= y + dy < size
+                        assert openings[y + dy, x + dx, OPPOSITE[a]]
+    assert (loops > 0) == (generator == "gym-maze")
 
 
-def test_mazes_are_functions_of_their_seed():
-    np.testing.assert_array_equal(generate_maze(6, 3), generate_maze(6, 3))
-    distinct = {generate_maze(6, seed).tobytes() for seed in range(10)}
+def _gym_maze_reference(size: int, rng: random.Random) -> np.ndarray:
+    """gym-maze's generator as its own data structure describes it, for comparison: a cell's
+    bits are the walls broken *into* it, a passage is open if either side's bit is, a cell
+    with no bit is unvisited, and the backtracker starts at a random cell."""
+    compass = [(0, -1), (1, 0), (0, 1), (-1, 0)]  # gym-maze's order: N, E, S, W
+    bits = np.zeros((size, size), dtype=int)  # [x, y]
+    start = (rng.randint(0, size - 1), rng.randint(0, size - 1))
+    stack = [start]
+    while stack:
+        x, y = stack.pop()
+        fresh = [
+            d
+            for d, (dx, dy) in enumerate(compass)
+            if 0 <= x + dx < size and 0 <= y + dy < size and bits[x + dx, y + dy] == 0
+        ]
+        if fresh:
+            d = rng.choice(fresh)
+            bits[x + compass[d][0], y + compass[d][1]] |= 1 << ((d + 2) % 4)
+            stack += [(x, y), (x + compass[d][0], y + compass[d][1])]
+    openings = np.zeros((size, size, 4), dtype=bool)
+    ours = {(0, -1): 0, (0, 1): 1, (1, 0): 2, (-1, 0): 3}  # our action of each move
+    for x in range(size):
+        for y in range(size):
+            for d, (dx, dy) in enumerate(compass):
+                if 0 <= x + dx < size and 0 <= y + dy < size:
+                    opened = bits[x, y] >> d & 1 or bits[x + dx, y + dy] >> ((d + 2) % 4) & 1
+                    openings[y, x, ours[(dx, dy)]] = bool(opened)
+    return openings
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("size", [4, 6, 8])
+def test_gym_maze_mazes_have_the_path_lengths_and_loops_of_gym_maze(size, shortest_paths):
+    """Over 300 mazes each, the mean shortest path from start to exit and the share of mazes
+    with a loop agree with gym-maze's generator within 4 standard errors of the difference
+    (the perfect mazes' paths are longer by about 8 of them at size 6)."""
+    rng = random.Random(size)
+
+    def stats(mazes):
+        mazes = list(mazes)
+        paths = [len(shortest_paths(o)[(size - 1, size - 1)]) for o in mazes]
+        loops = [o.sum() // 2 == size * size for o in mazes]
+        return np.asarray(paths, float), np.asarray(loops, float)
+
+    ours = stats(generate_maze(size, seed) for seed in range(300))
+    theirs = stats(_gym_maze_reference(size, rng) for _ in range(300))
+    perfect = stats(generate_maze(size, seed, "perfect") for seed in range(300))
+    for a, b in zip(ours, theirs, strict=True):
+        error = np.sqrt(a.var() / a.size + b.var() / b.size)
+        assert abs(a.mean() - b.mean()) < 4 * error + 1e-9
+    error = np.sqrt(ours[0].var() / 300 + perfect[0].var() / 300)
+    assert perfect[0].mean() - ours[0].mean() > 4 * error
+
+
+@pytest.mark.parametrize("generator", ["gym-maze", "perfect"])
+def test_mazes_are_functions_of_their_seed(generator):
+    np.testing.assert_array_equal(generate_maze(6, 3, generator), generate_maze(6, 3, generator))
+    distinct = {generate_maze(6, seed, generator).tobytes() for seed in range(10)}
     assert len(distinct) == 10
+
+
+def test_an_unknown_maze_generator_is_refused():
+    with pytest.raises(ValueError, match="unknown maze generator 'kruskal'"):
+        generate_maze(5, 0, "kruskal")
+    with pytest.raises(ValueError, match="unknown maze generator"):
+        Maze(5, "kruskal")
 
 
 def test_maze_size_out_of_range_is_refused():

@@ -17,7 +17,7 @@ from dtguided.envs.wrappers import CartPoleEnv
 @pytest.mark.filterwarnings("ignore:.*infinity.*")
 @pytest.mark.parametrize(
     ("env_id", "kwargs"),
-    [("dtguided/CartPole-v0", {}), ("dtguided/Maze-v0", {"size": 5, "maze_seed": 2})],
+    [("dtguided/CartPole-v0", {}), ("dtguided/Maze-v1", {"size": 5, "maze_seed": 2})],
 )
 def test_check_env(env_id, kwargs):
     check_env(gym.make(env_id, **kwargs).unwrapped, skip_render_check=False)
@@ -65,7 +65,7 @@ def test_cartpole_trajectories_match_the_jax_env(seed):
 
 
 def test_maze_is_the_same_maze_and_trajectory():
-    env = gym.make("dtguided/Maze-v0", size=6, maze_seed=11)
+    env = gym.make("dtguided/Maze-v1", size=6, maze_seed=11)
     np.testing.assert_array_equal(env.unwrapped.params.openings, Maze(6).params(6, 11).openings)
     actions = np.random.default_rng(0).integers(0, 4, 400)
     ours = _gym_trajectory(env, 3, actions)
@@ -78,11 +78,11 @@ def test_maze_is_the_same_maze_and_trajectory():
 
 
 def test_renderings():
-    maze = gym.make("dtguided/Maze-v0", size=4, maze_seed=0, render_mode="ansi")
+    maze = gym.make("dtguided/Maze-v1", size=4, maze_seed=0, render_mode="ansi")
     maze.reset(seed=0)
     text = maze.render()
     assert text.count("\n") == 2 * 4 and "A" in text and "E" in text
-    picture = gym.make("dtguided/Maze-v0", size=4, render_mode="rgb_array")
+    picture = gym.make("dtguided/Maze-v1", size=4, render_mode="rgb_array")
     picture.reset(seed=0)
     frame = picture.render()
     assert frame.dtype == np.uint8 and frame.shape == (97, 97, 3)
@@ -94,7 +94,7 @@ def test_renderings():
 
 
 def test_bad_actions_and_order():
-    env = gym.make("dtguided/Maze-v0", size=3).unwrapped
+    env = gym.make("dtguided/Maze-v1", size=3).unwrapped
     with pytest.raises(RuntimeError, match="reset"):
         env.step(0)
     env.reset(seed=0)

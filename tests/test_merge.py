@@ -5,13 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import duckdb
 import numpy as np
 import pandas as pd
 import pytest
 
 from dtguided.cli import main
 from dtguided.experiments.artifacts import agents_file
-from dtguided.experiments.store import STORE_NAME, CellData, CellKey, Store
+from dtguided.experiments.store import ARCHIVE_NAME, STORE_NAME, CellData, CellKey, Store
 
 
 def _cell(method: str, variant: int, config: str = "{}", seed: int = 0) -> CellData:
@@ -130,3 +131,61 @@ def test_a_store_migrated_from_the_first_schema_keeps_the_merge_for_reading(tmp_
     with Store(tmp_path / "merged") as store:
         store.merge([source])
         assert not store.resumable  # its cell keys describe the old code, as the source's
+
+
+def test_an_archive_merges_as_the_store_it_was_made_from(tmp_path, capsys):
+    a, b = _cell("ppo", 3), _cell("dt-ppo", 5, seed=1)
+    source = _store(tmp_path / "source", a, b)
+    with Store(source) as store:  # an evaluation too: every table travels
+        run_id = store.runs()["run_id"].iloc[0]
+        store.write_evaluations(
+            pd.DataFrame(
+                {
+                    "run_id": [run_id],
+                    "checkpoint": [0],
+                    "guidance_weight": [None],
+                    "greedy": [True],
+                    "episode": [0],
+                    "return": [0.5],
+                    "length": [7],
+                }
+            )
+        )
+    shipped = tmp_path / "shipped"
+    assert main(["export", str(shipped), "--store", str(source), "--format", "archive"]) == 0
+    assert sorted(p.name for p in (shipped / ARCHIVE_NAME).iterdir()) == [
+        f"{table}.parquet" for table in ("cells", "episodes", "evaluations", "meta", "runs")
+    ]
+    (agents_file(shipped, a.key.hash).parent).mkdir()  # agents beside the archive are copied
+    agents_file(shipped, a.key.hash).write_bytes(b"saved networks")
+    capsys.readouterr()
+    assert main(["merge", str(tmp_path / "restored"), str(shipped)]) == 0
+    assert "merged 2 cell(s)" in capsys.readouterr().out
+    for ours, theirs in zip(_contents(tmp_path / "restored"), _contents(source), strict=True):
+        pd.testing.assert_frame_equal(ours, theirs)
+    assert agents_file(tmp_path / "restored", a.key.hash).read_bytes() == b"saved networks"
+    with pytest.raises(SystemExit) as exit_:  # an archive is never overwritten
+        main(["export", str(shipped), "--store", str(source), "--format", "archive"])
+    assert exit_.value.code == 2 and "already exists" in capsys.readouterr().err
+
+
+def _write_meta(archive: Path, version: str) -> None:
+    path = archive / "meta.parquet"
+    duckdb.sql(f"COPY (SELECT 'schema_version' AS key, '{version}' AS value) TO '{path}'")
+
+
+def test_an_archive_of_another_schema_or_a_broken_one_exits_2(tmp_path, capsys):
+    source = _store(tmp_path / "source", _cell("ppo", 3))
+    with Store(source, read_only=True) as store:
+        archive = store.archive(tmp_path / "shipped")
+    _write_meta(archive, "9")
+    (archive / "cells.parquet").write_bytes(b"not parquet")
+    with pytest.raises(SystemExit) as exit_:
+        main(["merge", str(tmp_path / "new"), str(tmp_path / "shipped")])
+    assert exit_.value.code == 2 and "schema version 9" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+    _write_meta(archive, "2")
+    with pytest.raises(SystemExit) as exit_:
+        main(["merge", str(tmp_path / "new"), str(tmp_path / "shipped")])
+    assert exit_.value.code == 2 and "unreadable" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()

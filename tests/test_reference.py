@@ -7,7 +7,8 @@ refactor'). Any change that moves a number of the paper's methods fails here. On
 deliberate (the withdrawal study, ``docs/method.md``): DT-guided PPO now distils the guided
 policy into the network (``paper``) or recomputes the prior term at update time as the
 authors' code did (``original-code``); its reference rows are compared with the configuration
-the old code had (``stored``, no distillation).
+the old code had (``stored``, no distillation). The records' mazes were the perfect mazes of
+the maze before its version 1 (gym-maze's generator): they are compared with ``perfect-maze``.
 
 XLA:CPU compiles for the host's vector instruction set, and the bits of a trained network
 depend on it (``docs/guarantees.md``): the records were made by that code on an AVX-512 host
@@ -41,7 +42,9 @@ OLD_NAMES = {
 }
 KEYS = ["problem", "variant", "method", "seed", "episode"]
 VALUES = ["return", "length", "guidance_weight", "end_step"]
-PROBLEMS = {"cartpole": (None,), "maze": (3, 5)}
+#: The records' mazes are the perfect mazes of the maze before version 1 (``perfect-maze`` now).
+PROBLEMS = {"cartpole": (None,), "perfect-maze": (3, 5)}
+RENAMED = {"maze": "perfect-maze"}
 
 
 def host_isa() -> str | None:
@@ -69,7 +72,7 @@ def _reference(preset: str) -> pd.DataFrame:
         pytest.skip(f"no reference records for this host's instruction set ({isa or 'unknown'})")
     stem = "reference-grid" if preset == "paper" else f"reference-grid-{preset}"
     frame = pd.read_csv(DATA / f"{stem}{RECORDED[isa]}.csv", float_precision="round_trip")
-    frame = frame.rename(columns=OLD_NAMES)
+    frame = frame.rename(columns=OLD_NAMES).replace({"problem": RENAMED})
     return frame.sort_values(KEYS).reset_index(drop=True)
 
 
@@ -116,7 +119,7 @@ def test_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch, preset):
     for name, variants in PROBLEMS.items():
         problem = get_problem(name)
         method = replace(configure("dt-ppo", problem, preset), **changed)
-        env = problem.env(PROBLEMS["maze"] if name == "maze" else variants)
+        env = problem.env(variants)
         result = train(problem.runs(method, (0, 1, 2), 30, variants, env))
         rows = guided[guided["problem"] == name]
         assert result.returns.ravel().tolist() == rows["return"].tolist()

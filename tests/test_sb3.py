@@ -190,7 +190,7 @@ def test_utility_of_the_wrong_shape_is_named():
 
 
 def test_save_load_predict(tmp_path):
-    env = gym.make("dtguided/Maze-v0", size=4, maze_seed=1)
+    env = gym.make("dtguided/Maze-v1", size=4, maze_seed=1)
     utility = batched(maze_utility(), env.unwrapped.params)
     model = DTGuidedPPO(
         "MlpPolicy",
@@ -210,7 +210,7 @@ def test_save_load_predict(tmp_path):
     after, _ = loaded.predict(obs, deterministic=True)
     np.testing.assert_array_equal(before, after)
     assert loaded.guidance_weight == model.guidance_weight == pytest.approx(1 - 512 / 1000)
-    loaded.set_env(Monitor(gym.make("dtguided/Maze-v0", size=4, maze_seed=1)))
+    loaded.set_env(Monitor(gym.make("dtguided/Maze-v1", size=4, maze_seed=1)))
     loaded.learn(256)  # training continues after loading
 
 

@@ -1,7 +1,8 @@
 """dtguided: Decision-Theory-guided deep reinforcement learning in JAX.
 
-Importing it registers the Gymnasium environments ``dtguided/CartPole-v0`` and
-``dtguided/Maze-v0`` (lazily: nothing heavy is imported until ``gymnasium.make``).
+Importing it registers the Gymnasium environments ``dtguided/CartPole-v0``,
+``dtguided/Maze-v1`` (gym-maze's mazes) and ``dtguided/Maze-v0`` (perfect mazes, the maze
+before version 1), lazily: nothing heavy is imported until ``gymnasium.make``.
 ``dtguided.load_agent(folder, seed)`` loads a saved agent (``experiments.artifacts``).
 """
 
@@ -13,9 +14,13 @@ __all__ = ["__version__", "load_agent"]
 def _register() -> None:
     import gymnasium
 
-    for env_id, entry in (("dtguided/CartPole-v0", "CartPoleEnv"), ("dtguided/Maze-v0", "MazeEnv")):
+    for env_id, entry, kwargs in (
+        ("dtguided/CartPole-v0", "CartPoleEnv", {}),
+        ("dtguided/Maze-v0", "MazeEnv", {"generator": "perfect"}),
+        ("dtguided/Maze-v1", "MazeEnv", {"generator": "gym-maze"}),
+    ):
         if env_id not in gymnasium.registry:
-            gymnasium.register(env_id, entry_point=f"dtguided.envs.wrappers:{entry}")
+            gymnasium.register(env_id, entry_point=f"dtguided.envs.wrappers:{entry}", kwargs=kwargs)
 
 
 _register()

@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import fields
 from pathlib import Path
 
@@ -97,18 +98,18 @@ def _add_train(commands) -> None:
     train.add_argument(
         "--variant", type=int, metavar="V", help="the problem's variant (its default if omitted)"
     )
-    for name in problem_names():
-        problem = get_problem(name)
-        if problem.variants is not None:
-            train.add_argument(
-                problem.variants.flag,
-                dest=f"variant_{name}",
-                type=_variant_of(problem),
-                metavar="V",
-                help=f"{problem.label}: its {problem.variants.name}, "
-                f"{problem.variants.low}..{problem.variants.high} "
-                f"(default {problem.variants.default})",
-            )
+    for flag, names in _variant_flags().items():
+        problem = get_problem(names[0])
+        labels = " or ".join(get_problem(name).label.lower() for name in names)
+        train.add_argument(
+            flag,
+            dest=_flag_dest(flag),
+            type=_variant_of(problem),
+            metavar="V",
+            help=f"{labels[0].upper()}{labels[1:]}: its {problem.variants.name}, "
+            f"{problem.variants.low}..{problem.variants.high} "
+            f"(default {problem.variants.default})",
+        )
     train.add_argument(
         "--agent", choices=method_names(), default="dt-ppo", help="method (default dt-ppo)"
     )
@@ -367,9 +368,12 @@ def _add_store_commands(commands) -> None:
     report.set_defaults(handler=_report, parser=report)
     export = commands.add_parser(
         "export",
-        help="write every stored episode with its run's settings as CSV or Parquet",
+        help="write every stored episode with its run's settings as CSV or Parquet, or the "
+        "whole store as an archive",
         description="Write DIR/episodes.csv or DIR/episodes.parquet: every episode joined with "
-        "its run's problem, variant, method, preset and seed.",
+        "its run's problem, variant, method, preset and seed. --format archive writes the whole "
+        "store as DIR/results-archive/ instead (one zstd Parquet file per table, a sixth of "
+        "the store's size), which 'dtguided merge' reads as a store.",
     )
     export.add_argument("dir", type=Path, metavar="DIR", help="destination folder")
     export.add_argument(
@@ -380,7 +384,10 @@ def _add_store_commands(commands) -> None:
         help="folder holding results.duckdb (default ./results)",
     )
     export.add_argument(
-        "--format", choices=("csv", "parquet"), default="csv", help="file format (default csv)"
+        "--format",
+        choices=("csv", "parquet", "archive"),
+        default="csv",
+        help="file format (default csv)",
     )
     export.set_defaults(handler=_export, parser=export)
     merge = commands.add_parser(
@@ -394,7 +401,11 @@ def _add_store_commands(commands) -> None:
     )
     merge.add_argument("dir", type=Path, metavar="DIR", help="the folder of the merged store")
     merge.add_argument(
-        "sources", type=Path, nargs="+", metavar="SOURCE", help="folders holding results.duckdb"
+        "sources",
+        type=Path,
+        nargs="+",
+        metavar="SOURCE",
+        help="folders holding results.duckdb or an archive of one (export --format archive)",
     )
     merge.set_defaults(handler=_merge, parser=merge)
     migrate = commands.add_parser(
@@ -586,6 +597,20 @@ def _options(method: Method, args: argparse.Namespace, problem: Problem) -> dict
     return changes
 
 
+def _variant_flags() -> dict[str, list[str]]:
+    """Each variant flag of the registered problems, with the problems that take it."""
+    flags: dict[str, list[str]] = {}
+    for name in problem_names():
+        variants = get_problem(name).variants
+        if variants is not None:
+            flags.setdefault(variants.flag, []).append(name)
+    return flags
+
+
+def _flag_dest(flag: str) -> str:
+    return "variant_" + flag.removeprefix("--").replace("-", "_")
+
+
 def _train_job(args: argparse.Namespace):
     """The job a ``train`` command asks for (ValueError if its parts do not fit together)."""
     from dtguided.experiments.jobs import Job, cell_key, configured
@@ -594,10 +619,10 @@ def _train_job(args: argparse.Namespace):
 
     problem = get_problem(args.env)
     variant = args.variant
-    for name in problem_names():
-        given = getattr(args, f"variant_{name}", None)
-        if given is not None and name != problem.name:
-            raise ValueError(f"{get_problem(name).variants.flag} is for --env {name}")
+    for flag, names in _variant_flags().items():
+        given = getattr(args, _flag_dest(flag), None)
+        if given is not None and problem.name not in names:
+            raise ValueError(f"{flag} is for --env {' or '.join(names)}")
         if given is not None:
             variant = given
     variant = problem.check_variant(variant)
@@ -872,7 +897,10 @@ def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         check_output_dir(args.dir)
         with Store(args.store, read_only=True) as store:
-            path = store.export(args.dir, args.format)
+            if args.format == "archive":
+                path = store.archive(args.dir)
+            else:
+                path = store.export(args.dir, args.format)
     except (ValueError, StoreError) as error:
         parser.error(str(error))
     print(f"wrote {path}")
@@ -882,18 +910,17 @@ def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dtguided.experiments.artifacts import copy_agents
     from dtguided.experiments.output import check_output_dir
-    from dtguided.experiments.store import STORE_NAME, Store, StoreError
+    from dtguided.experiments.store import STORE_NAME, Store, StoreError, opened_source
 
     target = args.dir / STORE_NAME
     created, made_dir = not target.exists(), not args.dir.exists()
     try:
-        for source in args.sources:
-            if not (source / STORE_NAME).is_file():
-                raise StoreError(f"no results store at {str(source / STORE_NAME)!r}")
-        check_output_dir(args.dir)
-        with Store(args.dir) as store:
-            outcome = store.merge(args.sources)
-            hashes = store.cells()["cell_hash"].tolist()
+        with ExitStack() as sources:
+            stores = [sources.enter_context(opened_source(source)) for source in args.sources]
+            check_output_dir(args.dir)
+            with Store(args.dir) as store:
+                outcome = store.merge(stores)
+                hashes = store.cells()["cell_hash"].tolist()
     except (ValueError, StoreError) as error:
         if created and args.dir.is_dir():  # nothing written: not even an empty store
             target.unlink(missing_ok=True)

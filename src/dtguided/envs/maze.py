@@ -1,4 +1,15 @@
-"""The maze of gym-maze: a random perfect maze per seed, start (0, 0), exit (m-1, m-1).
+"""The maze of gym-maze: a random maze per seed, start (0, 0), exit (m-1, m-1).
+
+Two generators (:data:`GENERATORS`), both randomised depth-first backtrackers:
+
+- ``gym-maze`` (the default: the maze environment the paper names, MattChanTK/gym-maze, as its
+  authors ran it): the backtracker starts at a random cell, and that cell counts as unvisited
+  until a neighbour carves into it (gym-maze marks a cell visited by the walls broken *into*
+  it, and the start cell has none), so most mazes get one loop through the start cell and the
+  paths are shorter than a perfect maze's (``docs/problems.md``);
+- ``perfect``: the backtracker from the top-left cell, every cell visited once: a perfect maze
+  (one path between any two cells), longer paths; the maze of this project before it read
+  gym-maze's generator (``perfect-maze``, ``dtguided/Maze-v0``).
 
 Mazes of every size share one array shape: the grid is padded to ``max_size`` and the true size
 ``m`` travels in the params, so runs on mazes of different sizes vmap into one compiled program.
@@ -23,19 +34,30 @@ STEPS_PER_CELL = 10  # an episode is truncated after this many steps per cell of
 _MAZE_STREAM = 0x6D617A65  # keeps maze seeds apart from the other random streams of a run
 
 
-def generate_maze(size: int, seed: int) -> np.ndarray:
-    """A perfect maze by a randomised depth-first backtracker; a pure function of (size, seed).
+GENERATORS = ("gym-maze", "perfect")
 
-    Returns a bool array ``[size, size, 4]``: every cell is reachable from every other by exactly
-    one path, so it has ``size * size - 1`` openings (each counted from both sides).
+
+def generate_maze(size: int, seed: int, generator: str = "gym-maze") -> np.ndarray:
+    """A maze by a randomised depth-first backtracker; a pure function of (size, seed).
+
+    Returns a bool array ``[size, size, 4]``, ``openings[y, x, a]`` each opening seen from both
+    sides. Every cell is reachable from every other. ``perfect``: by exactly one path
+    (``size * size - 1`` openings); ``gym-maze``: the start cell may be carved into once more,
+    closing one loop (at most ``size * size`` openings).
     """
     if not 2 <= size <= MAX_MAZE_SIZE:
         raise ValueError(f"maze size must be in 2..{MAX_MAZE_SIZE}, got {size}")
+    if generator not in GENERATORS:
+        raise ValueError(f"unknown maze generator {generator!r}; expected {', '.join(GENERATORS)}")
     rng = np.random.default_rng([_MAZE_STREAM, size, seed])
     openings = np.zeros((size, size, 4), dtype=bool)
-    visited = np.zeros((size, size), dtype=bool)
-    visited[0, 0] = True
-    stack = [(0, 0)]
+    visited = np.zeros((size, size), dtype=bool)  # for gym-maze: carved into
+    if generator == "perfect":
+        start = (0, 0)
+        visited[0, 0] = True
+    else:
+        start = (int(rng.integers(size)), int(rng.integers(size)))
+    stack = [start]
     while stack:
         x, y = stack[-1]
         free = [
@@ -76,17 +98,22 @@ class Maze:
     num_actions = 4
     obs_shape = (2,)
 
-    def __init__(self, max_size: int = 8):
+    def __init__(self, max_size: int = 8, generator: str = "gym-maze"):
         if not 2 <= max_size <= MAX_MAZE_SIZE:
             raise ValueError(f"max_size must be in 2..{MAX_MAZE_SIZE}, got {max_size}")
+        if generator not in GENERATORS:
+            raise ValueError(
+                f"unknown maze generator {generator!r}; expected {', '.join(GENERATORS)}"
+            )
         self.max_size = max_size
+        self.generator = generator
 
     def params(self, size: int, seed: int) -> MazeParams:
         """The maze of ``seed`` at size ``size``, padded to this env's ``max_size``."""
         if size > self.max_size:
             raise ValueError(f"maze size {size} exceeds this env's max_size {self.max_size}")
         padded = np.zeros((self.max_size, self.max_size, 4), dtype=bool)
-        padded[:size, :size] = generate_maze(size, seed)
+        padded[:size, :size] = generate_maze(size, seed, self.generator)
         return MazeParams(jnp.asarray(padded), jnp.int32(size))
 
     def default_params(self) -> MazeParams:

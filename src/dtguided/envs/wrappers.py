@@ -101,10 +101,17 @@ class CartPoleEnv(_JaxGym):
 
 
 class MazeEnv(_JaxGym):
-    """``dtguided/Maze-v0``: the m x m maze of ``maze_seed`` (gym-maze's rules)."""
+    """``dtguided/Maze-v1``: the m x m maze of ``maze_seed`` (gym-maze's rules and generator);
+    ``dtguided/Maze-v0``: the same with ``generator="perfect"`` (``envs.maze``)."""
 
-    def __init__(self, size: int = 5, maze_seed: int = 0, render_mode: str | None = None):
-        env = Maze(size)
+    def __init__(
+        self,
+        size: int = 5,
+        maze_seed: int = 0,
+        render_mode: str | None = None,
+        generator: str = "gym-maze",
+    ):
+        env = Maze(size, generator)
         super().__init__(env, env.params(size, maze_seed), render_mode)
         self.size = size
         self.observation_space = spaces.Box(0, size - 1, shape=(2,), dtype=np.int32)

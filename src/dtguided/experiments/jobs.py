@@ -118,7 +118,10 @@ def merge_cells(parts: Sequence[CellData]) -> CellData:
 def cell_key(job: Job, variant: int | None, method: Method | None = None) -> CellKey:
     method = method or setting(job)[2]
     config = json.dumps(method.describe(), sort_keys=True)
-    return CellKey(job.problem, variant, job.method, job.preset, job.seeds, job.episodes, config)
+    version = get_problem(job.problem).version
+    return CellKey(
+        job.problem, variant, job.method, job.preset, job.seeds, job.episodes, config, version
+    )
 
 
 def expected_cost(job: Job) -> float:

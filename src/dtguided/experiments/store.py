@@ -14,7 +14,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +30,9 @@ from dtguided.algos.checkpoints import Checkpoints
 
 SCHEMA_VERSION = 2
 STORE_NAME = "results.duckdb"
+#: The folder of a store's archive (:meth:`Store.archive`): one zstd Parquet file per table.
+ARCHIVE_NAME = "results-archive"
+_TABLES = ("meta", "cells", "runs", "episodes", "evaluations")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key VARCHAR PRIMARY KEY, value VARCHAR);
@@ -91,21 +98,24 @@ class CellKey:
     seeds: tuple[int, ...]
     episodes: int
     config: str  # the method's full configuration as canonical JSON
+    problem_version: int = 0  # the problem's ``version``
 
     @property
     def hash(self) -> str:
-        text = json.dumps(
-            [
-                self.problem,
-                self.variant,
-                self.method,
-                self.preset,
-                self.seeds,
-                self.episodes,
-                self.config,
-            ],
-            sort_keys=True,
-        )
+        """A digest of the whole key; a problem of version 0 hashes as before versions
+        existed, so that every cell stored then keeps its key."""
+        parts = [
+            self.problem,
+            self.variant,
+            self.method,
+            self.preset,
+            self.seeds,
+            self.episodes,
+            self.config,
+        ]
+        if self.problem_version:
+            parts.append({"problem_version": self.problem_version})
+        text = json.dumps(parts, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:20]
 
     @property
@@ -485,6 +495,30 @@ class Store:
         already = [_cell_name(*row[:4]) for row in theirs if row[4]]
         return copied, already
 
+    def archive(self, folder: Path) -> Path:
+        """Write every table of the store as ``folder/results-archive/TABLE.parquet`` (zstd):
+        the whole store in about a sixth of the DuckDB file's bytes, in a format any Parquet
+        reader opens, for keeping or sending a study (:func:`opened_source` reads it back). The
+        folder appears whole or not at all."""
+        target = folder / ARCHIVE_NAME
+        if target.exists():
+            raise StoreError(f"{str(target)!r} already exists; remove it or archive elsewhere")
+        folder.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(dir=folder, prefix=f".{ARCHIVE_NAME}."))
+        try:
+            present = {row[0] for row in self.con.execute("SHOW TABLES").fetchall()}
+            for table in (t for t in _TABLES if t in present):
+                path = staging / f"{table}.parquet"
+                self.con.execute(
+                    f"COPY (SELECT * FROM {table}) TO '{path}' (FORMAT PARQUET, COMPRESSION ZSTD)"
+                )
+            os.replace(staging, target)
+        except duckdb.Error as error:
+            raise StoreError(f"could not archive {str(self.file)!r}: {error}") from error
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        return target
+
     def export(self, folder: Path, fmt: str) -> Path:
         """Write the joined episodes as ``episodes.csv`` or ``episodes.parquet`` in ``folder``."""
         if fmt not in ("csv", "parquet"):
@@ -498,3 +532,46 @@ class Store:
         finally:
             self.con.unregister("export_frame")
         return target
+
+
+@contextmanager
+def opened_source(folder: Path) -> Iterator[Path]:
+    """A folder holding a results store for ``folder``, which holds either a store or an
+    archive of one (:meth:`Store.archive`): the archive is read into a temporary store, kept
+    for the duration of the ``with``. A StoreError where it holds neither, or an archive of
+    another schema version."""
+    folder = Path(folder)
+    if (folder / STORE_NAME).is_file():
+        yield folder
+        return
+    archive = folder / ARCHIVE_NAME
+    if not archive.is_dir():
+        raise StoreError(
+            f"no results store at {str(folder / STORE_NAME)!r} (nor an archive of one at "
+            f"{str(archive)!r})"
+        )
+    with tempfile.TemporaryDirectory(prefix="dtguided-archive-") as scratch:
+        with Store(Path(scratch)) as store:
+            _restore(store, archive)
+        yield Path(scratch)
+
+
+def _restore(store: Store, archive: Path) -> None:
+    def read(table: str) -> str:
+        return f"read_parquet('{archive / f'{table}.parquet'}')"
+
+    try:
+        meta = dict(store.con.execute(f"SELECT key, value FROM {read('meta')}").fetchall())
+        if meta.get("schema_version") != str(SCHEMA_VERSION):
+            raise StoreError(
+                f"archive {str(archive)!r} has schema version {meta.get('schema_version')}; "
+                f"this dtguided reads version {SCHEMA_VERSION}"
+            )
+        store.con.begin()
+        store.con.execute(f"INSERT INTO meta SELECT * FROM {read('meta')} ON CONFLICT DO NOTHING")
+        for table in _TABLES[1:]:
+            if (archive / f"{table}.parquet").is_file():
+                store.con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM {read(table)}")
+        store.con.commit()
+    except duckdb.Error as error:
+        raise StoreError(f"archive {str(archive)!r} is unreadable: {error}") from error

@@ -4,7 +4,7 @@ perfect heuristic and IL PPO's expert, and the 3x3 maze as TL PPO's source task.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import ClassVar, Literal
 
 import jax
 import jax.numpy as jnp
@@ -260,6 +260,9 @@ def authors_utility(wrong_goal: float | None = None) -> Utility:
 
 
 class MazeProblem(Problem):
+    """The paper's mazes: gym-maze's generator (``envs.maze``). Version 1: gym-maze's
+    generator; version 0 (before 2026-12-18) generated perfect mazes, now ``perfect-maze``."""
+
     name = "maze"
     label = "Maze"
     return_range = (-1.0, 1.0)
@@ -268,10 +271,12 @@ class MazeProblem(Problem):
     )
     grid_methods = ("dt", "ppo", "tl-ppo", "se-ppo", "dt-ppo")
     has_expert = True
+    version = 1
+    generator: ClassVar[str] = "gym-maze"
 
     def env(self, variants: Sequence[int | None]) -> Maze:
         """One maze env padded to the largest size: these sizes share one program."""
-        return Maze(max(self.check_variant(v) for v in variants))
+        return Maze(max(self.check_variant(v) for v in variants), self.generator)
 
     def env_groups(self, variants: Sequence[int | None]) -> tuple[tuple[int | None, ...], ...]:
         sizes = [self.check_variant(v) for v in variants]
@@ -319,4 +324,15 @@ class MazeProblem(Problem):
         return PRETRAIN_SIZE if variant is not None and variant >= PRETRAIN_SIZE else None
 
 
+class PerfectMazeProblem(MazeProblem):
+    """Perfect mazes (one path between any two cells, from a backtracker at the top-left
+    cell): longer paths than gym-maze's, no loop; the ``maze`` of version 0."""
+
+    name = "perfect-maze"
+    label = "Perfect maze"
+    version = 0
+    generator = "perfect"
+
+
 register_problem(MazeProblem())
+register_problem(PerfectMazeProblem())

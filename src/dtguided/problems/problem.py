@@ -61,6 +61,10 @@ class Problem:
     #: The methods the grid runs on it by default (None: every registered method it supports).
     grid_methods: ClassVar[tuple[str, ...] | None] = None
     has_expert: ClassVar[bool] = False
+    #: Raised whenever the problem changes what a run of it does (as Gymnasium versions its
+    #: ids): part of every cell's key, so a store's cells of an older version are not resumed
+    #: as if they were of this one.
+    version: ClassVar[int] = 0
 
     def env(self, variants: Sequence[int | None]) -> Env:
         """One environment for runs on these variants (they share one compiled program)."""
@@ -211,10 +215,12 @@ def register_problem(problem: Problem) -> Problem:
     if problem.name in _PROBLEMS and type(_PROBLEMS[problem.name]) is not type(problem):
         raise ValueError(f"a problem named {problem.name!r} is already registered")
     flag = problem.variants.flag if problem.variants is not None else None
-    taken = {
+    taken = {  # a flag is shared only by problems of the same variant axis (the two mazes)
         other.variants.flag: other.name
         for other in _PROBLEMS.values()
-        if other.variants is not None and other.name != problem.name
+        if other.variants is not None
+        and other.name != problem.name
+        and other.variants != problem.variants
     }
     if flag in taken or flag in RESERVED_FLAGS:
         owner = taken.get(flag, "dtguided train")
