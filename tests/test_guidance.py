@@ -12,6 +12,7 @@ from conftest import corridor_maze
 
 from dtguided.algos.methods.dt import dt_logits
 from dtguided.envs import Maze
+from dtguided.envs.maze import MOVES
 from dtguided.guidance import (
     LOG_FLOOR,
     GuidanceSchedule,
@@ -81,12 +82,18 @@ def test_shortest_path_utility_argmax_is_the_bfs_first_move(size, padded_to, sho
         params = Maze(padded_to or size).params(size, seed)
         openings = np.asarray(params.openings)
         table = jax.jit(utility.init)(params)
-        cells = [cell for cell in shortest_paths(openings) if cell != exit_cell]
-        assert len(cells) == size * size - 1  # a perfect maze: every cell is reachable
-        for x, y in cells:
+        moves = {cell: len(path) for cell, path in shortest_paths(openings, exit_cell).items()}
+        assert len(moves) == size * size  # every cell is reachable
+        for (x, y), left in moves.items():
+            if (x, y) == exit_cell:
+                continue
             u = np.asarray(utility(table, jnp.array([x, y]), params))
-            first_move = shortest_paths(openings, start=(x, y))[exit_cell][0]
-            assert np.flatnonzero(u == u.max()).tolist() == [first_move], ((x, y), u)
+            closer = [  # every shortest path's first move (two where a loop ties them)
+                a
+                for a, (dx, dy) in enumerate(MOVES)
+                if openings[y, x, a] and moves[(x + dx, y + dy)] == left - 1
+            ]
+            assert np.flatnonzero(u == u.max()).tolist() == closer, ((x, y), u)
 
 
 @pytest.mark.parametrize("size", [16, 23, 32])

@@ -363,6 +363,28 @@ def test_maze_sizes_share_an_env_per_size_bucket():
 
 
 @pytest.mark.slow
+def test_a_maze_cell_of_the_maze_before_version_1_is_not_resumed(tmp_path):
+    """A store's maze cell keyed before the maze's version 1 (perfect mazes) is another cell:
+    the grid refuses to run the same cell beside it, and the version is in the key."""
+    from dataclasses import replace
+
+    from dtguided.experiments.grid import GridSpec, run_grid
+    from dtguided.experiments.jobs import Job, cell_key
+    from dtguided.experiments.store import Store, StoreError
+
+    spec = GridSpec(seeds=(0,), episodes=2, problems={"maze": (3,)}, methods=("dt",))
+    with Store(tmp_path) as store:
+        run_grid(spec, store)
+        current = cell_key(Job("maze", "dt", "paper", (3,), (3,), (0,), 2), 3)
+        assert current.problem_version == 1
+        assert replace(current, problem_version=0).hash != current.hash
+        store.con.execute(
+            "UPDATE cells SET cell_hash = ?", [replace(current, problem_version=0).hash]
+        )
+        with pytest.raises(StoreError, match=r"already holds dt on maze 3 \(paper\)"):
+            run_grid(spec, store)
+
+
 def test_a_store_holding_a_cell_of_another_configuration_is_refused(tmp_path):
     """Resuming into a store whose DT agent cell has other seeds (or another configuration:
     an earlier default) would leave two cells the report cannot tell apart: refused."""

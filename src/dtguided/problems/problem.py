@@ -215,13 +215,11 @@ def register_problem(problem: Problem) -> Problem:
     if problem.name in _PROBLEMS and type(_PROBLEMS[problem.name]) is not type(problem):
         raise ValueError(f"a problem named {problem.name!r} is already registered")
     flag = problem.variants.flag if problem.variants is not None else None
-    taken = {  # a flag is shared only by problems of the same variant axis (the two mazes)
-        other.variants.flag: other.name
-        for other in _PROBLEMS.values()
-        if other.variants is not None
-        and other.name != problem.name
-        and other.variants != problem.variants
-    }
+    taken: dict[str, str] = {}  # a flag is shared only by problems of one axis (the mazes)
+    for other in _PROBLEMS.values():
+        shares = other.variants is None or other.variants == problem.variants
+        if other.name != problem.name and not shares:
+            taken.setdefault(other.variants.flag, other.name)
     if flag in taken or flag in RESERVED_FLAGS:
         owner = taken.get(flag, "dtguided train")
         raise ValueError(f"problem {problem.name!r}: the flag {flag} is taken by {owner}")
