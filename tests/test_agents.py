@@ -197,6 +197,19 @@ def test_a_corrupt_or_foreign_file_exits_2(content, message, tmp_path, capsys):
     assert not (tmp_path / "a.gif").exists()
 
 
+def test_an_agents_file_of_the_maze_before_version_1_is_refused(saved):
+    """An agent trained on version 0's perfect mazes would act on other mazes now."""
+    from dataclasses import replace
+
+    from dtguided.experiments.artifacts import AgentFileError
+
+    _, agents = saved
+    assert agents.meta["cell"]["problem_version"] == get_problem("maze").version == 1
+    old = dict(agents.meta, cell={**agents.meta["cell"], "problem_version": 0})
+    with pytest.raises(AgentFileError, match="trained on version 0 of problem 'maze'"):
+        replace(agents, meta=old).setting()
+
+
 def test_a_folder_without_agents_exits_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["evaluate", str(tmp_path)])

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from dtguided.cli import main
@@ -32,7 +33,10 @@ from dtguided.cli import main
         (["--distillation", "-1"], "must be >= 0, got -1.0"),
         (["--env", "maze", "--utility", "bogus"], "unknown utility 'bogus' for maze"),
         (["--agent", "ppo", "--utility", "cartpole"], "--utility does not apply to ppo"),
-        (["--env", "cartpole", "--maze-size", "4"], "--maze-size is for --env maze"),
+        (
+            ["--env", "cartpole", "--maze-size", "4"],
+            "--maze-size is for --env maze or perfect-maze",
+        ),
         (["--env", "cartpole", "--agent", "tl-ppo"], "tl-ppo has no smaller variant"),
         (["--env", "maze", "--maze-size", "2", "--agent", "tl-ppo"], "for maze 2"),
     ],
@@ -177,6 +181,23 @@ def test_a_named_utility_replaces_the_presets(capsys):
         out = capsys.readouterr().out
         means[utility] = float(out.split("first 5 episodes: ")[1].split()[0])
     assert means["maze-shortest-path"] > means["maze-euclidean"] + 0.1, means
+
+
+@pytest.mark.slow
+def test_perfect_mazes_take_the_mazes_flag_and_are_perfect(tmp_path):
+    """``--env perfect-maze --maze-size 4``: the runs' mazes are perfect mazes (their
+    recorded agents act on them), the cells named after the problem."""
+    from dtguided.experiments.artifacts import find_agents
+    from dtguided.experiments.store import Store
+
+    args = ["train", "--env", "perfect-maze", "--maze-size", "4", "--agent", "ppo", "--seeds"]
+    assert main([*args, "2", "--episodes", "1", "--out", str(tmp_path)]) == 0
+    with Store(tmp_path, read_only=True) as store:
+        assert store.cells()["problem"].tolist() == ["perfect-maze"]
+    (agents,) = find_agents(tmp_path)
+    for agent in agents.agents():
+        assert np.asarray(agent.env_params.openings).sum() == 2 * (4 * 4 - 1)
+    assert agent.env.generator == "perfect"
 
 
 @pytest.mark.slow

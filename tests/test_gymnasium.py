@@ -77,6 +77,13 @@ def test_maze_is_the_same_maze_and_trajectory():
     assert env.observation_space.contains(ours[-1][0])
 
 
+def test_maze_v0_is_the_perfect_maze_and_v1_gym_mazes():
+    for version, generator in (("v0", "perfect"), ("v1", "gym-maze")):
+        env = gym.make(f"dtguided/Maze-{version}", size=6, maze_seed=11)
+        expected = Maze(6, generator).params(6, 11).openings
+        np.testing.assert_array_equal(env.unwrapped.params.openings, expected)
+
+
 def test_renderings():
     maze = gym.make("dtguided/Maze-v1", size=4, maze_seed=0, render_mode="ansi")
     maze.reset(seed=0)

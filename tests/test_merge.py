@@ -189,3 +189,7 @@ def test_an_archive_of_another_schema_or_a_broken_one_exits_2(tmp_path, capsys):
         main(["merge", str(tmp_path / "new"), str(tmp_path / "shipped")])
     assert exit_.value.code == 2 and "unreadable" in capsys.readouterr().err
     assert not (tmp_path / "new").exists()
+    (archive / "episodes.parquet").unlink()  # a part lost: refused, not merged without it
+    with pytest.raises(SystemExit) as exit_:
+        main(["merge", str(tmp_path / "new"), str(tmp_path / "shipped")])
+    assert exit_.value.code == 2 and "lacks episodes.parquet" in capsys.readouterr().err

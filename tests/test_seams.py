@@ -385,6 +385,7 @@ def test_a_maze_cell_of_the_maze_before_version_1_is_not_resumed(tmp_path):
             run_grid(spec, store)
 
 
+@pytest.mark.slow
 def test_a_store_holding_a_cell_of_another_configuration_is_refused(tmp_path):
     """Resuming into a store whose DT agent cell has other seeds (or another configuration:
     an earlier default) would leave two cells the report cannot tell apart: refused."""

@@ -37,6 +37,12 @@ _MAZE_STREAM = 0x6D617A65  # keeps maze seeds apart from the other random stream
 GENERATORS = ("gym-maze", "perfect")
 
 
+def check_generator(generator: str) -> str:
+    if generator not in GENERATORS:
+        raise ValueError(f"unknown maze generator {generator!r}; expected {', '.join(GENERATORS)}")
+    return generator
+
+
 def generate_maze(size: int, seed: int, generator: str = "gym-maze") -> np.ndarray:
     """A maze by a randomised depth-first backtracker; a pure function of (size, seed).
 
@@ -47,8 +53,7 @@ def generate_maze(size: int, seed: int, generator: str = "gym-maze") -> np.ndarr
     """
     if not 2 <= size <= MAX_MAZE_SIZE:
         raise ValueError(f"maze size must be in 2..{MAX_MAZE_SIZE}, got {size}")
-    if generator not in GENERATORS:
-        raise ValueError(f"unknown maze generator {generator!r}; expected {', '.join(GENERATORS)}")
+    check_generator(generator)
     rng = np.random.default_rng([_MAZE_STREAM, size, seed])
     openings = np.zeros((size, size, 4), dtype=bool)
     visited = np.zeros((size, size), dtype=bool)  # for gym-maze: carved into
@@ -101,12 +106,8 @@ class Maze:
     def __init__(self, max_size: int = 8, generator: str = "gym-maze"):
         if not 2 <= max_size <= MAX_MAZE_SIZE:
             raise ValueError(f"max_size must be in 2..{MAX_MAZE_SIZE}, got {max_size}")
-        if generator not in GENERATORS:
-            raise ValueError(
-                f"unknown maze generator {generator!r}; expected {', '.join(GENERATORS)}"
-            )
         self.max_size = max_size
-        self.generator = generator
+        self.generator = check_generator(generator)
 
     def params(self, size: int, seed: int) -> MazeParams:
         """The maze of ``seed`` at size ``size``, padded to this env's ``max_size``."""

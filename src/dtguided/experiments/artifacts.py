@@ -80,6 +80,7 @@ def write_agents(folder: Path, cell: CellData) -> Path:
             "seeds": list(key.seeds),
             "episodes": key.episodes,
             "config": json.loads(key.config),
+            "problem_version": key.problem_version,
         },
         **cell.origin,
         "versions": cell.versions,
@@ -213,6 +214,12 @@ class SavedAgents:
             method = configured(problem, cell["method"], cell["preset"], options)
         except (ValueError, TypeError) as error:
             raise AgentFileError(f"{self.path}: cannot rebuild its agents: {error}") from None
+        if cell.get("problem_version", 0) != problem.version:
+            raise AgentFileError(
+                f"{self.path}: {self.name} was trained on version {cell.get('problem_version', 0)}"
+                f" of problem {problem.name!r}, and this dtguided's is version {problem.version} "
+                "(its runs would act on other environments: docs/problems.md)"
+            )
         if method.describe() != cell["config"]:
             raise AgentFileError(
                 f"{self.path}: {self.name} was trained with a configuration that this dtguided "

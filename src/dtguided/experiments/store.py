@@ -503,20 +503,25 @@ class Store:
         target = folder / ARCHIVE_NAME
         if target.exists():
             raise StoreError(f"{str(target)!r} already exists; remove it or archive elsewhere")
-        folder.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(dir=folder, prefix=f".{ARCHIVE_NAME}."))
+        staging = None
         try:
+            folder.mkdir(parents=True, exist_ok=True)
+            staging = Path(tempfile.mkdtemp(dir=folder, prefix=f".{ARCHIVE_NAME}."))
             present = {row[0] for row in self.con.execute("SHOW TABLES").fetchall()}
             for table in (t for t in _TABLES if t in present):
-                path = staging / f"{table}.parquet"
                 self.con.execute(
-                    f"COPY (SELECT * FROM {table}) TO '{path}' (FORMAT PARQUET, COMPRESSION ZSTD)"
+                    f"COPY (SELECT * FROM {table}) TO $path (FORMAT PARQUET, COMPRESSION ZSTD)",
+                    {"path": str(staging / f"{table}.parquet")},
                 )
+            staging.chmod(0o755)  # mkdtemp's folder is private; an archive is for sharing
             os.replace(staging, target)
-        except duckdb.Error as error:
-            raise StoreError(f"could not archive {str(self.file)!r}: {error}") from error
+        except (duckdb.Error, OSError) as error:
+            raise StoreError(
+                f"could not archive {str(self.file)!r} in {str(folder)!r}: {error}"
+            ) from error
         finally:
-            shutil.rmtree(staging, ignore_errors=True)
+            if staging is not None:
+                shutil.rmtree(staging, ignore_errors=True)
         return target
 
     def export(self, folder: Path, fmt: str) -> Path:
@@ -528,7 +533,9 @@ class Store:
         self.con.register("export_frame", self.episodes())
         option = "FORMAT PARQUET" if fmt == "parquet" else "FORMAT CSV, HEADER"
         try:
-            self.con.execute(f"COPY (SELECT * FROM export_frame) TO '{target}' ({option})")
+            self.con.execute(
+                f"COPY (SELECT * FROM export_frame) TO $path ({option})", {"path": str(target)}
+            )
         finally:
             self.con.unregister("export_frame")
         return target
@@ -557,21 +564,30 @@ def opened_source(folder: Path) -> Iterator[Path]:
 
 
 def _restore(store: Store, archive: Path) -> None:
-    def read(table: str) -> str:
-        return f"read_parquet('{archive / f'{table}.parquet'}')"
+    """Every table of ``archive`` into the new, empty ``store``; only ``evaluations`` may be
+    missing (a store written before it existed)."""
+    files = {table: archive / f"{table}.parquet" for table in _TABLES}
+    missing = [t for t, path in files.items() if t != "evaluations" and not path.is_file()]
+    if missing:
+        raise StoreError(f"archive {str(archive)!r} lacks {', '.join(missing)}.parquet")
+
+    def read(table: str) -> tuple[str, dict]:
+        return "read_parquet($path)", {"path": str(files[table])}
 
     try:
-        meta = dict(store.con.execute(f"SELECT key, value FROM {read('meta')}").fetchall())
+        source, path = read("meta")
+        meta = dict(store.con.execute(f"SELECT key, value FROM {source}", path).fetchall())
         if meta.get("schema_version") != str(SCHEMA_VERSION):
             raise StoreError(
                 f"archive {str(archive)!r} has schema version {meta.get('schema_version')}; "
                 f"this dtguided reads version {SCHEMA_VERSION}"
             )
         store.con.begin()
-        store.con.execute(f"INSERT INTO meta SELECT * FROM {read('meta')} ON CONFLICT DO NOTHING")
+        store.con.execute(f"INSERT INTO meta SELECT * FROM {source} ON CONFLICT DO NOTHING", path)
         for table in _TABLES[1:]:
-            if (archive / f"{table}.parquet").is_file():
-                store.con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM {read(table)}")
+            if files[table].is_file():
+                source, path = read(table)
+                store.con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM {source}", path)
         store.con.commit()
     except duckdb.Error as error:
         raise StoreError(f"archive {str(archive)!r} is unreadable: {error}") from error
