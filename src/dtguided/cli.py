@@ -372,8 +372,8 @@ def _add_store_commands(commands) -> None:
         "whole store as an archive",
         description="Write DIR/episodes.csv or DIR/episodes.parquet: every episode joined with "
         "its run's problem, variant, method, preset and seed. --format archive writes the whole "
-        "store as DIR/results-archive/ instead (one zstd Parquet file per table, a sixth of "
-        "the store's size), which 'dtguided merge' reads as a store.",
+        "store as DIR/results-archive/ instead (one zstd Parquet file per table, about a "
+        "tenth of the store's size), which 'dtguided merge' reads as a store.",
     )
     export.add_argument("dir", type=Path, metavar="DIR", help="destination folder")
     export.add_argument(

@@ -497,7 +497,7 @@ class Store:
 
     def archive(self, folder: Path) -> Path:
         """Write every table of the store as ``folder/results-archive/TABLE.parquet`` (zstd):
-        the whole store in about a sixth of the DuckDB file's bytes, in a format any Parquet
+        the whole store in about a tenth of the DuckDB file's bytes, in a format any Parquet
         reader opens, for keeping or sending a study (:func:`opened_source` reads it back). The
         folder appears whole or not at all."""
         target = folder / ARCHIVE_NAME
