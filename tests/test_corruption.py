@@ -187,22 +187,24 @@ def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_pa
                 true(true.run_belief(params, 5), obs, params),
             )
     env = maze.env((6,))
-    params = maze.params(env, 6, 0)
-    from_exit = shortest_paths(np.asarray(params.openings)[:6, :6], start=(5, 5))
-    farthest = max(len(path) for path in from_exit.values())
     aimed = maze.utility_named  # the goal is where a move earns EXIT_UTILITY
     spread = 0
-    for level in (0.3, 0.5, 0.7, 1.0):
-        goals = set()
-        for seed in range(8):
-            table = np.asarray(aimed(f"maze-euclidean/wrong-goal@{level}").run_belief(params, seed))
-            y, x, a = np.argwhere(table == EXIT_UTILITY)[0]
-            goal = (int(x + MOVES[a][0]), int(y + MOVES[a][1]))
-            assert len(from_exit[goal]) == round(level * farthest), (seed, level, goal)
-            again = aimed(f"maze-euclidean/wrong-goal@{level}").run_belief(params, seed)
-            np.testing.assert_array_equal(table, again)  # the same seed, the same goal
-            goals.add(goal)
-        spread = max(spread, len(goals))
+    for maze_seed in (0, 1):
+        params = maze.params(env, 6, maze_seed)
+        from_exit = shortest_paths(np.asarray(params.openings)[:6, :6], start=(5, 5))
+        farthest = max(len(path) for path in from_exit.values())
+        for level in (0.3, 0.5, 0.7, 1.0):
+            goals = set()
+            utility = aimed(f"maze-euclidean/wrong-goal@{level}")
+            for seed in range(8):
+                table = np.asarray(utility.run_belief(params, seed))
+                y, x, a = np.argwhere(table == EXIT_UTILITY)[0]
+                goal = (int(x + MOVES[a][0]), int(y + MOVES[a][1]))
+                assert len(from_exit[goal]) == round(level * farthest), (seed, level, goal)
+                again = aimed(f"maze-euclidean/wrong-goal@{level}").run_belief(params, seed)
+                np.testing.assert_array_equal(table, again)  # the same seed, the same goal
+                goals.add(goal)
+            spread = max(spread, len(goals))
     assert spread > 1  # where several cells are that far, the seeds draw different ones
 
 
