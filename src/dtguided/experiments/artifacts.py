@@ -214,10 +214,11 @@ class SavedAgents:
             method = configured(problem, cell["method"], cell["preset"], options)
         except (ValueError, TypeError) as error:
             raise AgentFileError(f"{self.path}: cannot rebuild its agents: {error}") from None
-        if cell.get("problem_version", 0) != problem.version:
+        trained_on = cell.get("problem_version", 0)  # files before versions: version 0
+        if trained_on != problem.version:
             raise AgentFileError(
-                f"{self.path}: {self.name} was trained on version {cell.get('problem_version', 0)}"
-                f" of problem {problem.name!r}, and this dtguided's is version {problem.version} "
+                f"{self.path}: {self.name} was trained on version {trained_on} of problem "
+                f"{problem.name!r}, and this dtguided's is version {problem.version} "
                 "(its runs would act on other environments: docs/problems.md)"
             )
         if method.describe() != cell["config"]:

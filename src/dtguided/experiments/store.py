@@ -571,23 +571,24 @@ def _restore(store: Store, archive: Path) -> None:
     if missing:
         raise StoreError(f"archive {str(archive)!r} lacks {', '.join(missing)}.parquet")
 
-    def read(table: str) -> tuple[str, dict]:
-        return "read_parquet($path)", {"path": str(files[table])}
+    def path(table: str) -> dict:
+        return {"path": str(files[table])}
 
     try:
-        source, path = read("meta")
-        meta = dict(store.con.execute(f"SELECT key, value FROM {source}", path).fetchall())
+        rows = store.con.execute("SELECT key, value FROM read_parquet($path)", path("meta"))
+        meta = dict(rows.fetchall())
         if meta.get("schema_version") != str(SCHEMA_VERSION):
             raise StoreError(
                 f"archive {str(archive)!r} has schema version {meta.get('schema_version')}; "
                 f"this dtguided reads version {SCHEMA_VERSION}"
             )
         store.con.begin()
-        store.con.execute(f"INSERT INTO meta SELECT * FROM {source} ON CONFLICT DO NOTHING", path)
-        for table in _TABLES[1:]:
-            if files[table].is_file():
-                source, path = read(table)
-                store.con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM {source}", path)
+        for table in (t for t in _TABLES if files[t].is_file()):
+            conflict = " ON CONFLICT DO NOTHING" if table == "meta" else ""  # its schema row
+            store.con.execute(
+                f"INSERT INTO {table} BY NAME SELECT * FROM read_parquet($path){conflict}",
+                path(table),
+            )
         store.con.commit()
     except duckdb.Error as error:
         raise StoreError(f"archive {str(archive)!r} is unreadable: {error}") from error
