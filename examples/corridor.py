@@ -110,8 +110,10 @@ class Uniform(Method):
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
-        del utilities, env_steps, minibatches, episode_step
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del utilities, env_steps, minibatches, episode_step, adaptation
         zeros = jnp.zeros(params["actor"][-1]["b"].shape, jnp.float32)
         return Decision(zeros, zeros, jnp.float32(0.0))
 

@@ -81,7 +81,7 @@ def test_a_reloaded_agent_acts_as_at_the_end_of_training(saved):
             obs = jnp.array([x, y])
             utilities = method.utility(agent.belief, obs, env_params)
             expected = method.decide(
-                params, obs, utilities, agent.env_steps, agent.minibatches, 0
+                params, obs, utilities, agent.env_steps, agent.minibatches, 0, ()
             ).logits
             # jitted alone, not in training's vmapped program: equal to float rounding
             np.testing.assert_allclose(agent.logits(obs), expected, rtol=1e-6, atol=1e-6)

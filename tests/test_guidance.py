@@ -210,7 +210,7 @@ def test_the_confidence_schedule_weighs_each_state_by_hand():
         (1200, [1.0, 0.0]),
     ]:
         u = jnp.array(utilities)
-        decision = method.decide(params, jnp.zeros(2), u, jnp.int32(step), jnp.int32(0), 0)
+        decision = method.decide(params, jnp.zeros(2), u, jnp.int32(step), jnp.int32(0), 0, ())
         log_p = np.log(np.exp(2 * np.array(utilities)) / np.exp(2 * np.array(utilities)).sum())
         p = np.exp(log_p)
         confidence = 1 + (p * log_p).sum() / np.log(2)
@@ -219,14 +219,15 @@ def test_the_confidence_schedule_weighs_each_state_by_hand():
         assert float(decision.weight) == pytest.approx(w)
 
 
-def test_a_per_state_schedule_is_refused_where_w_is_not_a_prior_weight():
+def test_an_adaptive_schedule_is_refused_where_w_is_not_a_prior_weight():
     from dataclasses import replace
 
     from dtguided.algos import configure
     from dtguided.guidance.schedules import GuidanceSchedule
     from dtguided.problems import get_problem
 
-    for name in ("kl-ppo", "jsrl-ppo"):
+    for name in ("kl-ppo", "jsrl-ppo", "dt-dqn"):
         method = configure(name, get_problem("cartpole"), "paper")
-        with pytest.raises(ValueError, match="weighs a fused prior per state"):
-            replace(method, schedule=GuidanceSchedule("confidence"))
+        for kind in ("confidence", "competence", "adaptive"):
+            with pytest.raises(ValueError, match="adapts the weight of a fused prior"):
+                replace(method, schedule=GuidanceSchedule(kind))

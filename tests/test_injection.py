@@ -77,7 +77,7 @@ def test_jsrl_hands_over_at_ceil_w_times_the_horizon():
     obs, u = jnp.array([0.0, 0.0, 0.05, 0.0]), jnp.array([-1.0, 1.0])
     # After 5,000 of the schedule's 10,000 steps w = 0.5: the guide takes steps 0..49.
     for episode_step, guide in ((0, True), (49, True), (50, False)):
-        decision = method.decide(params, obs, u, jnp.int32(5000), 0, jnp.int32(episode_step))
+        decision = method.decide(params, obs, u, jnp.int32(5000), 0, jnp.int32(episode_step), ())
         assert bool(decision.extras) is guide
         expected = method.prior.log_prob(u) if guide else actor_logits(params, obs)
         np.testing.assert_allclose(decision.logits, expected, rtol=1e-6)

@@ -107,7 +107,7 @@ def _fused(logits, u, w, temperature) -> np.ndarray:
         cartpole_utility, Prior("softmax", temperature), constant(w), update_guidance="stored"
     )
     params, obs = _network_with_logits(logits), jnp.zeros(2)
-    decision = method.decide(params, obs, jnp.asarray(u, jnp.float32), 0, 0, 0)
+    decision = method.decide(params, obs, jnp.asarray(u, jnp.float32), 0, 0, 0, ())
     assert float(decision.weight) == np.float32(w)
     # With the term stored as acted with, the update recomputes the same logits from it.
     np.testing.assert_array_equal(policy_logits(params, obs, decision.guidance), decision.logits)

@@ -302,7 +302,7 @@ def test_registrations_are_checked():
         label = "Unconfigured"
         ppo: PPOConfig = field(default_factory=PPOConfig)
 
-        def decide(self, params, obs, utilities, env_steps, minibatches, episode_step):
+        def decide(self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation):
             raise AssertionError("never called")
 
     with pytest.raises(ValueError, match="must define its 'configure'"):

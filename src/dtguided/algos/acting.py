@@ -48,6 +48,7 @@ class Policy:
                 env_steps,
                 minibatches,
                 episode_step,
+                self.method.start_adaptation(),
             ).logits
         weight = jnp.float32(self.guidance_weight)
         return fuse(

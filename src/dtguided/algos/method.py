@@ -5,6 +5,9 @@ role that the generic training program calls (Rejax's shape):
 
 - :meth:`Method.decide`: inside the jitted step, the logits it acts from, the guidance term
   stored with the transition and the guidance weight in force;
+- :meth:`Method.start_adaptation`, :meth:`Method.adapt`: what a method carries across the
+  steps of a run besides its learner, and how each step changes it (the competence of its
+  guidance: ``guidance.competence``); by default nothing;
 - :meth:`Method.choose`: the action (a sample from those logits unless the method says else);
 - :meth:`Method.record`: what it keeps from the step for its own update beside PPO's
   transition (a heuristic's value of the state and the next, whether a guide acted);
@@ -164,9 +167,23 @@ class Method:
         env_steps,
         minibatches,
         episode_step,
+        adaptation,
     ) -> Decision:
-        """``episode_step``: the steps already taken in the current episode."""
+        """``episode_step``: the steps already taken in the current episode; ``adaptation``:
+        the run's :meth:`adapt` state."""
         raise NotImplementedError
+
+    def start_adaptation(self) -> Any:
+        """One run's adaptation state before its first step (a pytree; ``()``: none)."""
+        return ()
+
+    def adapt(
+        self, adaptation: Any, decision: Decision, done: jax.Array, episode_return: jax.Array
+    ) -> Any:
+        """The adaptation state after a step that acted on ``decision`` (``done``: it ended
+        the episode, whose return with this step's reward is ``episode_return``)."""
+        del decision, done, episode_return
+        return adaptation
 
     def choose(self, key: jax.Array, decision: Decision, utilities: jax.Array | None):
         del utilities

@@ -59,6 +59,7 @@ class RunState(NamedTuple):
     minibatches: jax.Array
     episode_return: jax.Array
     episode_length: jax.Array
+    adaptation: Any  # the method's own state across steps (Method.adapt)
     log: EpisodeLog
     health: Health
 
@@ -91,6 +92,7 @@ def _start(
         zero,
         jnp.float32(0.0),
         zero,
+        method.start_adaptation(),
         _empty_log(episodes),
         Health(jnp.int32(-1), jnp.zeros_like(obs, dtype=jnp.float32), jnp.int32(-1)),
     )
@@ -158,6 +160,7 @@ def env_step(
         state.env_steps,
         state.minibatches,
         state.episode_length,
+        state.adaptation,
     )
     action = method.choose(act_key, decision, utilities)
     log_prob = jax.nn.log_softmax(decision.logits)[action]
@@ -172,6 +175,7 @@ def env_step(
     done = ts.terminated | ts.truncated
     episode_return = state.episode_return + ts.reward
     episode_length = state.episode_length + 1
+    adaptation = method.adapt(state.adaptation, decision, done, episode_return)
     env_steps = state.env_steps + 1
     log = _record(state.log, done, episode_return, episode_length, decision.weight, env_steps)
     obs, env_state = _reset_where_done(done, ts, env, reset_key, env_params)
@@ -183,6 +187,7 @@ def env_step(
         env_steps=env_steps,
         episode_return=jnp.where(done, 0.0, episode_return),
         episode_length=jnp.where(done, 0, episode_length),
+        adaptation=adaptation,
         log=log,
         health=health,
     )

@@ -22,9 +22,16 @@ class GuidanceSchedule:
     ``confidence``: ``linear``'s w, and per state the utility's decisiveness
     (:func:`decisiveness`) on top, so that ties and flat utilities do not steer; a method that
     fuses the prior applies it (:attr:`per_state`), ``weight`` is the part in time.
+    ``competence``: ``linear``'s w, capped by how the guided episodes fare against probe
+    episodes acted by the network alone (``guidance.competence``); a method that fuses the
+    prior carries that state per run (:attr:`adapts`), ``weight`` is the part in time.
+    ``adaptive`` names the default adaptive rule, ``competence``: the schedule is built as that
+    kind.
     """
 
-    kind: Literal["linear", "exponential", "constant", "per-call", "confidence"] = "linear"
+    kind: Literal[
+        "linear", "exponential", "constant", "per-call", "confidence", "competence", "adaptive"
+    ] = "linear"
     steps: int = 10_000
     value: float = 1.0
     decrement: float = 1e-4
@@ -32,7 +39,9 @@ class GuidanceSchedule:
     def __post_init__(self) -> None:
         if self.kind not in SCHEDULES:
             raise ValueError(f"unknown schedule {self.kind!r}; expected {', '.join(SCHEDULES)}")
-        if self.kind in ("linear", "exponential", "confidence") and not self.steps > 0:
+        if self.kind == "adaptive":
+            object.__setattr__(self, "kind", ADAPTIVE)
+        if self.kind in ("linear", "exponential", *ADAPTIVE_RULES) and not self.steps > 0:
             raise ValueError(f"schedule length must be > 0 steps, got {self.steps}")
         if not 0 <= self.value <= 1:
             raise ValueError(f"a constant guidance weight must be in [0, 1], got {self.value}")
@@ -46,7 +55,7 @@ class GuidanceSchedule:
         """
         xp = jnp if isinstance(env_steps, jax.Array) else np
         t = xp.asarray(env_steps, dtype=xp.float32)
-        if self.kind in ("linear", "confidence"):
+        if self.kind in ("linear", *ADAPTIVE_RULES):
             w = 1.0 - t / self.steps
         elif self.kind == "exponential":
             w = 0.5 ** (t / self.steps)
@@ -61,8 +70,18 @@ class GuidanceSchedule:
         """Whether the weight also depends on the state (:func:`decisiveness`)."""
         return self.kind == "confidence"
 
+    @property
+    def adapts(self) -> bool:
+        """Whether the weight also depends on how the run's guided episodes fare
+        (``guidance.competence``)."""
+        return self.kind == "competence"
 
-SCHEDULES = ("linear", "exponential", "constant", "per-call", "confidence")
+
+#: The rules that adapt w to the run, on top of ``linear``'s decay in time.
+ADAPTIVE_RULES = ("confidence", "competence")
+#: The rule ``--schedule adaptive`` names.
+ADAPTIVE = "competence"
+SCHEDULES = ("linear", "exponential", "constant", "per-call", *ADAPTIVE_RULES, "adaptive")
 
 
 def decisiveness(log_prior):
@@ -89,11 +108,12 @@ def per_call(decrement: float = 1e-4) -> GuidanceSchedule:
     return GuidanceSchedule("per-call", decrement=decrement)
 
 
-def refuse_per_state(method) -> None:
-    """Refuse, in a method's ``__post_init__``, a per-state schedule for a method whose
-    weight is not a weight on a fused prior (JSRL's horizon, KL PPO's penalty)."""
-    if method.schedule.per_state:
+def refuse_adaptive(method) -> None:
+    """Refuse, in a method's ``__post_init__``, an adaptive schedule for a method whose
+    weight is not a weight on a fused prior (JSRL's horizon, KL PPO's penalty, DT-guided DQN's
+    exploration)."""
+    if method.schedule.kind in ADAPTIVE_RULES:
         raise ValueError(
-            f"schedule {method.schedule.kind!r} weighs a fused prior per state; "
+            f"schedule {method.schedule.kind!r} adapts the weight of a fused prior; "
             f"{method.name} uses w otherwise (dt-ppo has it)"
         )

@@ -99,7 +99,7 @@ class Guide:
     distillation_target: str = "collected"
 
     def __post_init__(self) -> None:
-        if self.schedule.per_state:
+        if self.schedule.per_state or self.schedule.adapts:
             raise ValueError(
                 f"schedule {self.schedule.kind!r} is the JAX engine's only (dtguided train)"
             )

@@ -59,8 +59,10 @@ class DQN(Method):
     def update_cost(self) -> float:
         return self.dqn.gradient_steps * self.dqn.batch_size / self.dqn.train_freq
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
-        del episode_step
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del episode_step, adaptation
         q = dqn.q_values(params, obs)
         logits, weight = self.acting_logits(q, utilities, env_steps, minibatches)
         return Decision(logits, jnp.zeros_like(q), weight)

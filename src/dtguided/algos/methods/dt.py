@@ -47,8 +47,10 @@ class DT(Method):
             raise ValueError("method 'dt' needs a utility")
         check_dt_action(self.dt_action)
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
-        del params, obs, env_steps, minibatches, episode_step
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del params, obs, env_steps, minibatches, episode_step, adaptation
         log_prior = self.prior.log_prob(utilities)
         zeros = jnp.zeros(utilities.shape[-1], jnp.float32)
         return Decision(dt_logits(utilities, log_prior, self.dt_action), zeros, jnp.float32(1.0))

@@ -26,7 +26,7 @@ from dtguided.algos.methods.dqn import DQN, epsilon_greedy_logits
 from dtguided.algos.presets import check_preset
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
-from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_per_state
+from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_adaptive
 from dtguided.guidance.utilities import Utility
 
 FUSIONS = ("epsilon", "boltzmann")
@@ -53,7 +53,7 @@ class DTGuidedDQN(DQN):
 
     def __post_init__(self) -> None:
         require_utility(self)
-        refuse_per_state(self)
+        refuse_adaptive(self)
         if self.fusion not in FUSIONS:
             raise ValueError(f"unknown fusion {self.fusion!r}; expected epsilon or boltzmann")
         if not self.tau > 0:

@@ -31,6 +31,7 @@ from dtguided.algos.method import Decision, Method, Source, register_method
 from dtguided.algos.networks import actor_logits, over_sequence
 from dtguided.algos.ppo import DISTILLATION_TARGETS, Batch, PPOConfig, update
 from dtguided.algos.presets import check_preset, learner_ppo
+from dtguided.guidance import competence
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import GuidanceSchedule, decisiveness, linear, per_call
@@ -72,15 +73,35 @@ class DTGuidedPPO(Method):
                 f"unknown distillation_target {self.distillation_target!r}; "
                 "expected collected or fused"
             )
+        if self.schedule.adapts and self.update_guidance != "stored":
+            raise ValueError(
+                f"schedule {self.schedule.kind!r} needs update_guidance 'stored' (the update "
+                f"would rebuild each step's w from the time schedule alone), not "
+                f"{self.update_guidance!r}"
+            )
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del episode_step
         weight = self.schedule.weight(env_steps, minibatches)
+        if self.schedule.adapts:  # the cap of the run's competence, 0 on a probe episode
+            weight = competence.weight(adaptation, weight)
         log_prior = self.prior.log_prob(utilities)
         if self.schedule.per_state:  # w(s) = w * decisiveness(s), kept with the prior term
             log_prior = decisiveness(log_prior) * log_prior
         guidance = guidance_term(weight, log_prior)
         stored = guidance if self.update_guidance == "stored" else log_prior
         return Decision(fuse(actor_logits(params, obs), guidance), stored, weight)
+
+    def start_adaptation(self):
+        return competence.start() if self.schedule.adapts else ()
+
+    def adapt(self, adaptation, decision, done, episode_return):
+        del decision
+        if not self.schedule.adapts:
+            return adaptation
+        return competence.observe(adaptation, done, episode_return)
 
     def collected(self, learner, batch: Batch, env_steps, minibatches) -> jax.Array:
         """The log-probs of the guided policy that collected the rollout, every action: the

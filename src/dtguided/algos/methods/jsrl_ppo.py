@@ -24,7 +24,7 @@ from dtguided.algos.ppo import PPOConfig, update
 from dtguided.algos.presets import learner_ppo
 from dtguided.guidance.knowledge import DTAction, check_dt_action
 from dtguided.guidance.priors import Prior
-from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_per_state
+from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_adaptive
 from dtguided.guidance.utilities import Utility
 
 
@@ -54,12 +54,15 @@ class JSRLPPO(PPO):
 
     def __post_init__(self) -> None:
         require_utility(self)
-        refuse_per_state(self)
+        refuse_adaptive(self)
         check_dt_action(self.dt_action)
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del adaptation
         weight = self.schedule.weight(env_steps, minibatches)
         guide = episode_step < guide_steps(weight, self.horizon)
         own = actor_logits(params, obs)

@@ -18,7 +18,7 @@ from dtguided.algos.methods.ppo import PPO, network_decision
 from dtguided.algos.ppo import PPOConfig, update
 from dtguided.algos.presets import learner_ppo
 from dtguided.guidance.priors import Prior
-from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_per_state
+from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_adaptive
 from dtguided.guidance.utilities import Utility
 
 
@@ -39,12 +39,14 @@ class KLPPO(PPO):
 
     def __post_init__(self) -> None:
         require_utility(self)
-        refuse_per_state(self)
+        refuse_adaptive(self)
         if self.strength < 0:
             raise ValueError(f"strength must be >= 0, got {self.strength}")
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
-        del episode_step
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del episode_step, adaptation
         weight = self.schedule.weight(env_steps, minibatches)
         own = network_decision(params, obs)
         return own._replace(weight=weight, extras=self.prior.log_prob(utilities))

@@ -51,8 +51,10 @@ class MaskPPO(PPO):
     def __post_init__(self) -> None:
         _impossible_actions(self.utility, self.name)
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
-        del env_steps, minibatches, episode_step
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del env_steps, minibatches, episode_step, adaptation
         mask = mask_term(self.utility.impossible(utilities))
         return Decision(fuse(actor_logits(params, obs), mask), mask, jnp.float32(0.0))
 

@@ -31,8 +31,10 @@ class PPO(Method):
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
-    def decide(self, params, obs, utilities, env_steps, minibatches, episode_step) -> Decision:
-        del utilities, env_steps, minibatches, episode_step
+    def decide(
+        self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
+    ) -> Decision:
+        del utilities, env_steps, minibatches, episode_step, adaptation
         return network_decision(params, obs)
 
     @classmethod

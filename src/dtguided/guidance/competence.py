@@ -1,0 +1,112 @@
+"""Competence-based guidance: w falls when the guided policy does worse than the network alone.
+
+Every :data:`PROBE_EVERY`-th episode of a run is a *probe*, acted by the network alone (w = 0);
+the others are guided at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. At the end of
+each probe the returns of the last :data:`WINDOW` guided episodes are compared with those of
+the last :data:`WINDOW` probes by Welch's t statistic; where the guided ones are worse by more
+than :data:`THRESHOLD` standard errors the cap is cut,
+
+    cap <- cap * exp(-RATE * max(0, -t - THRESHOLD)),
+
+and it never rises again: while the utility helps (the guided returns are not worse) w follows
+the time schedule. The decision is taken at episode ends, not at updates, so a harmful utility
+is noticed within the first rollout, before the network has changed: on cart pole with an
+inverted utility a rollout of 2,048 steps is about 200 episodes. A probe's transitions are
+on-policy data like any other (each stores the guidance term it acted with).
+
+Everything here is a pure function of one run's state (vmapped over runs by the training
+loop); the knobs are module constants, so that a stored run's configuration names them by the
+schedule's kind alone.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+#: One episode in PROBE_EVERY is a probe (the PROBE_EVERY-th, 2 PROBE_EVERY-th, ...): 5% of the
+#: episodes are acted without the utility, which is what the rule costs a good utility early on.
+PROBE_EVERY = 20
+#: Episodes of each kind the comparison looks back over (the most recent ones).
+WINDOW = 8
+#: Standard errors by which the guided returns must fall short before the cap is cut.
+THRESHOLD = 1.0
+#: How hard a shortfall cuts: the cap's log falls by RATE per standard error beyond THRESHOLD.
+RATE = 1.0
+
+
+class Competence(NamedTuple):
+    """One run's competence state: the cap on w and the recent returns of each kind."""
+
+    cap: jax.Array  # float32: the most w may be on a guided episode
+    episodes: jax.Array  # int32: episodes finished
+    guided: jax.Array  # float32 [WINDOW]: returns of the last guided episodes (a ring)
+    guided_count: jax.Array  # int32: guided episodes finished
+    probes: jax.Array  # float32 [WINDOW]: returns of the last probes (a ring)
+    probe_count: jax.Array  # int32: probes finished
+
+
+def start() -> Competence:
+    """A run's state before its first episode: cap 1, nothing seen."""
+    zero = jnp.int32(0)
+    empty = jnp.zeros(WINDOW, jnp.float32)
+    return Competence(jnp.float32(1.0), zero, empty, zero, empty, zero)
+
+
+def probing(competence: Competence) -> jax.Array:
+    """Whether the episode under way is a probe (acted with w = 0)."""
+    return (competence.episodes + 1) % PROBE_EVERY == 0
+
+
+def weight(competence: Competence, scheduled: jax.Array) -> jax.Array:
+    """The w a step acts with: 0 on a probe, else the schedule's w capped."""
+    return jnp.where(probing(competence), 0.0, jnp.minimum(scheduled, competence.cap))
+
+
+def welch_t(a: jax.Array, a_count: jax.Array, b: jax.Array, b_count: jax.Array) -> jax.Array:
+    """Welch's t of ``mean(a) - mean(b)`` over the first ``min(count, WINDOW)`` entries of each
+    ring; 0 with fewer than two of either, or where both spreads are 0 and the means equal."""
+    n_a, n_b = jnp.minimum(a_count, WINDOW), jnp.minimum(b_count, WINDOW)
+    mean_a, var_a = _moments(a, n_a)
+    mean_b, var_b = _moments(b, n_b)
+    se = jnp.sqrt(var_a / jnp.maximum(n_a, 1) + var_b / jnp.maximum(n_b, 1))
+    gap = mean_a - mean_b
+    t = jnp.where(se > 0, gap / jnp.where(se > 0, se, 1.0), jnp.sign(gap) * jnp.inf)
+    t = jnp.where(gap == 0, 0.0, t)
+    return jnp.where((n_a >= 2) & (n_b >= 2), t, 0.0)
+
+
+def _moments(ring: jax.Array, n: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Mean and unbiased variance of the first ``n`` entries of ``ring``."""
+    used = jnp.arange(WINDOW) < n
+    count = jnp.maximum(n, 1).astype(jnp.float32)
+    mean = jnp.sum(jnp.where(used, ring, 0.0)) / count
+    square = jnp.sum(jnp.where(used, (ring - mean) ** 2, 0.0))
+    return mean, square / jnp.maximum(count - 1.0, 1.0)
+
+
+def cut(cap: jax.Array, t: jax.Array) -> jax.Array:
+    """The cap after a comparison of statistic ``t`` (guided minus probes)."""
+    return cap * jnp.exp(-RATE * jnp.maximum(0.0, -t - THRESHOLD))
+
+
+def observe(competence: Competence, done: jax.Array, episode_return: jax.Array) -> Competence:
+    """The state after a step: where it ended an episode, its return is filed with its kind,
+    and after a probe the cap is cut if the guided returns fell short."""
+    probe = probing(competence)
+    ring = competence.guided_count % WINDOW
+    guided = jnp.where(
+        done & ~probe, competence.guided.at[ring].set(episode_return), competence.guided
+    )
+    slot = competence.probe_count % WINDOW
+    probes = jnp.where(
+        done & probe, competence.probes.at[slot].set(episode_return), competence.probes
+    )
+    guided_count = competence.guided_count + (done & ~probe).astype(jnp.int32)
+    probe_count = competence.probe_count + (done & probe).astype(jnp.int32)
+    t = welch_t(guided, guided_count, probes, probe_count)
+    cap = jnp.where(done & probe, cut(competence.cap, t), competence.cap)
+    episodes = competence.episodes + done.astype(jnp.int32)
+    return Competence(cap, episodes, guided, guided_count, probes, probe_count)

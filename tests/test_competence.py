@@ -1,0 +1,118 @@
+"""The competence-based guidance rule (``--schedule competence``, ``adaptive``'s default): the
+probe cadence, Welch's t and the cap against hand-worked values along a trajectory, and in
+training: a good utility keeps the time schedule's w, an inverted one loses its weight."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dtguided.guidance import competence
+from dtguided.guidance.competence import PROBE_EVERY, WINDOW, probing, start, welch_t
+from dtguided.guidance.schedules import GuidanceSchedule
+
+observe = jax.jit(competence.observe)
+
+
+def _episode(state, episode_return, steps=1):
+    """``steps`` steps of one episode, the last ending it with ``episode_return``."""
+    for step in range(steps):
+        done = step == steps - 1
+        state = observe(state, jnp.bool_(done), jnp.float32(episode_return if done else -99.0))
+    return state
+
+
+def test_the_cap_is_cut_by_welchs_t_after_each_probe():
+    assert (PROBE_EVERY, WINDOW, competence.THRESHOLD, competence.RATE) == (20, 8, 1.0, 1.0)
+    state = start()
+    for _ in range(PROBE_EVERY - 1):  # episodes 0..18: guided
+        assert not probing(state)
+        np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.7)
+        state = _episode(state, 50.0)
+    assert probing(state)  # episode 19: the first probe, acted at w = 0
+    assert float(competence.weight(state, jnp.float32(0.7))) == 0.0
+    state = _episode(state, 20.0)
+    assert float(state.cap) == 1.0  # one probe: no comparison yet
+    guided = [9.0, 10.0, 8.0, 11.0, 9.0, 10.0, 12.0, 8.0]  # episodes 31..38, the last 8 guided
+    for episode in range(20, 39):
+        state = _episode(state, guided[episode - 31] if episode >= 31 else 30.0)
+    assert probing(state)
+    state = _episode(state, 35.0, steps=3)  # episode 39: the second probe
+    # Welch's t of the last 8 guided returns against the probes (20, 35), by hand:
+    # means 9.625 and 27.5, variances 1.9821 and 112.5, se = sqrt(1.9821/8 + 112.5/2) = 7.5166,
+    # t = -2.3781 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = exp(-(2.3781 - 1)).
+    assert float(welch_t(state.guided, state.guided_count, state.probes, state.probe_count)) == (
+        pytest.approx(-2.3781016, abs=1e-5)
+    )
+    assert float(state.cap) == pytest.approx(0.2520566, abs=1e-6)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.2520566, rtol=1e-6)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.1)), 0.1)
+    assert (int(state.episodes), int(state.guided_count), int(state.probe_count)) == (40, 38, 2)
+
+
+def test_welchs_t_degenerate_cases_and_the_ring():
+    ring = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
+    one = jnp.zeros(WINDOW).at[0].set(5.0)
+    assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(1))) == 0.0  # fewer than two
+    flat, low = jnp.full(WINDOW, 2.0), jnp.full(WINDOW, 1.0)
+    assert float(welch_t(flat, jnp.int32(3), flat, jnp.int32(3))) == 0.0  # no spread, no gap
+    assert float(welch_t(low, jnp.int32(3), flat, jnp.int32(3))) == -np.inf
+    assert float(competence.cut(jnp.float32(1.0), jnp.float32(-np.inf))) == 0.0
+    # A count beyond the window uses the whole ring; below it, the first entries only.
+    whole = welch_t(ring, jnp.int32(12), flat, jnp.int32(5))
+    part = welch_t(ring, jnp.int32(3), jnp.array([1.0, 3.0, *[0.0] * 6]), jnp.int32(2))
+    assert float(whole) == pytest.approx((4.5 - 2.0) / np.sqrt(np.var(np.arange(1, 9), ddof=1) / 8))
+    assert float(part) == pytest.approx(0.0)
+
+
+def test_the_cap_never_rises_and_holds_while_guided_episodes_do_better():
+    state = start()
+    for episode in range(4 * PROBE_EVERY):
+        state = _episode(state, 5.0 if probing(state) else 80.0 + episode % 3)
+    assert float(state.cap) == 1.0 and int(state.probe_count) == 4
+    cut_once = state._replace(cap=jnp.float32(0.3))
+    for _ in range(PROBE_EVERY):
+        cut_once = _episode(cut_once, 5.0 if probing(cut_once) else 80.0)
+    assert float(cut_once.cap) == pytest.approx(0.3)
+
+
+def test_adaptive_names_competence_and_is_refused_where_it_cannot_apply():
+    from dtguided.algos import configure
+    from dtguided.problems import get_problem
+
+    assert GuidanceSchedule("adaptive").kind == "competence"
+    assert GuidanceSchedule("adaptive") == GuidanceSchedule("competence")
+    method = configure("dt-ppo", get_problem("cartpole"), "paper")
+    with pytest.raises(ValueError, match="needs update_guidance 'stored'"):
+        replace(method, schedule=GuidanceSchedule("adaptive"), update_guidance="current")
+
+
+@pytest.mark.slow
+def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
+    """Cart pole, 8 seeds, 120 episodes (the first rollout: the network has not changed). The
+    true utility keeps the linear schedule's w on every guided episode of every seed; the
+    inverted one (cart pole's utility times -1) has its w cut below half the schedule's by
+    episode 100 in at least 7 of 8 seeds (measured: ...)."""
+    from dtguided.algos import configure, train
+    from dtguided.problems import get_problem
+
+    cartpole = get_problem("cartpole")
+    base = configure("dt-ppo", cartpole, "paper")
+    adaptive = replace(base, schedule=GuidanceSchedule("adaptive", steps=base.schedule.steps))
+    seeds, episodes = tuple(range(8)), 120
+    good = train(cartpole.runs(adaptive, seeds, episodes))
+    inverted = replace(adaptive, utility=cartpole.utility_named(f"{base.utility.name}/inverted@1"))
+    bad = train(cartpole.runs(inverted, seeds, episodes))
+    probes = (np.arange(episodes) + 1) % PROBE_EVERY == 0
+    for result in (good, bad):
+        assert np.all(result.guidance_weights[:, probes] == 0.0)
+    scheduled = np.clip(1 - (good.end_steps - 1) / base.schedule.steps, 0, 1)
+    np.testing.assert_allclose(good.guidance_weights[:, ~probes], scheduled[:, ~probes], 1e-5)
+    scheduled = np.clip(1 - (bad.end_steps - 1) / base.schedule.steps, 0, 1)
+    ratio = bad.guidance_weights[:, 99] / scheduled[:, 99]
+    assert np.sum(ratio < 0.5) >= 7, ratio
+    assert good.returns[:, ~probes].mean() > bad.returns[:, ~probes].mean() + 20
