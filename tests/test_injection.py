@@ -202,6 +202,12 @@ def test_the_injection_study_runs_each_method_where_its_utility_allows():
     assert on["cartpole"] == on["catch"] == set(INJECTION_METHODS) - {"mask-ppo"}
     # DoorKey's utility declares no range (it grows with the board): no state value from it.
     assert on["doorkey"] == set(INJECTION_METHODS) - {"mask-ppo", "pbrs-ppo", "hurl-ppo"}
+    # On cart pole alone the study leaves out masking (it ran nowhere, and was refused once);
+    # asked for by name, it is refused with its reason.
+    alone = scale_spec("full", study="injection", problems=["cartpole"])
+    assert set(alone.methods) == set(INJECTION_METHODS) - {"mask-ppo"}
+    with pytest.raises(ValueError, match="mask-ppo runs on no cell of this grid"):
+        scale_spec("full", study="injection", problems=["cartpole"], methods=["mask-ppo"])
 
 
 @pytest.mark.parametrize(

@@ -63,6 +63,19 @@ def _names(known: Callable[[], tuple[str, ...]], what: str) -> Callable[[str], t
     return parse
 
 
+def _problem_names(text: str) -> tuple[str, ...]:
+    """Registered problems, or registered ones with a corrupted utility (``maze+inverted@1``)."""
+    from dtguided.problems import get_problem
+
+    names = tuple(n for n in text.split(",") if n)
+    for name in names:
+        try:
+            get_problem(name)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+    return names
+
+
 def _variant_spec(text: str) -> tuple[str, tuple[int, ...]]:
     from dtguided.experiments.grid import parse_variants
 
@@ -275,7 +288,10 @@ def _add_reproduce(commands) -> None:
         "own episodes (docs/beyond.md); injection: every way of injecting the utility (PBRS, "
         "HuRL, JSRL, KL, masking, cloning the DT agent, DT guidance) on the paper's problems "
         "and the beyond study's (docs/injection-study.md); dqn: DT, DQN and DT-guided DQN "
-        "(both fusions) on the paper's problems (docs/dqn.md)",
+        "(both fusions) on the paper's problems (docs/dqn.md); robustness: DT-guided PPO with "
+        "the fixed and the adaptive schedule, PPO and the other injection methods on cart pole "
+        "and the 5x5 maze, with the true utility and each corruption at two levels "
+        "(docs/robustness.md)",
     )
     reproduce.add_argument(
         "--preset",
@@ -289,10 +305,11 @@ def _add_reproduce(commands) -> None:
     )
     reproduce.add_argument(
         "--problems",
-        type=_names(problem_names, "problem"),
+        type=_problem_names,
         metavar="NAMES",
         help=f"comma-separated problems (default cartpole,maze; registered: "
-        f"{','.join(problem_names())})",
+        f"{','.join(problem_names())}); NAME+KIND@LEVEL: NAME with its utility corrupted, "
+        "e.g. cartpole+inverted@1 (docs/robustness.md)",
     )
     reproduce.add_argument(
         "--variants",

@@ -240,6 +240,11 @@ class Method:
         return {"method": self.name, **_plain(self)}
 
 
+def reads_utility(method: type[Method]) -> bool:
+    """Whether the method's configuration has a utility (a field ``utility``)."""
+    return is_dataclass(method) and "utility" in {f.name for f in fields(method)}
+
+
 def require_utility(method: Method) -> None:
     """Refuse, in a method's ``__post_init__``, a configuration without a utility."""
     if method.utility is None:

@@ -43,10 +43,12 @@ from dtguided.analysis.results import (
     problem_order,
     return_range,
     select,
+    split_corruption,
     variant_axis,
     variant_order,
     variants_of,
 )
+from dtguided.analysis.robustness import robustness_tables
 from dtguided.analysis.statistics import (
     Estimate,
     bootstrap_dip,
@@ -194,15 +196,18 @@ def _window(returns: np.ndarray, start: int, end: int | None) -> np.ndarray:
     return returns[:, start:end].mean(axis=1)
 
 
-def _phases_table(cells: list[Cell], problem: str, preset: str) -> Table | None:
-    """Early and final returns of every method with the paired difference from PPO's."""
+def _phases_table(
+    cells: list[Cell], problem: str, preset: str, everything: list[Cell]
+) -> Table | None:
+    """Early and final returns of every method with the paired difference from PPO's (of
+    the problem with its true utility, for a corrupted one: ``everything`` holds it)."""
     methods = _methods(cells)
     if len(methods) < 3:
         return None
     baseline = paper_values.BASELINE
     rows = []
     for variant in variants_of(cells):
-        base = find(cells, problem, baseline, preset, variant)
+        base = find(everything, split_corruption(problem)[0], baseline, preset, variant)
         for method in methods:
             cell = find(cells, problem, method, preset, variant)
             if cell is None:
@@ -258,9 +263,9 @@ def _mean_caption(problem: str, variants: list[int | None]) -> str:
     )
 
 
-def _problem_section(cells, cell_table, problem: str, preset: str, folder: Path) -> Section:
+def _problem_section(everything, cell_table, problem: str, preset: str, folder: Path) -> Section:
     """One problem under one preset: its numbers beside the paper's, and its figures."""
-    cells = select(cells, problem, preset)
+    cells = select(everything, problem, preset)
     figure = paper_values.PAPER_FIGURES.get(problem)
     title = problem_label(problem) + (f", {figure}" if figure else "")
     section = Section(f"{title} ({preset})", [_problem_text(problem, variants_of(cells))])
@@ -268,7 +273,7 @@ def _problem_section(cells, cell_table, problem: str, preset: str, folder: Path)
     curve = _curve_table(cells, problem)
     if curve is not None:
         section.tables.append(curve)
-    phases = _phases_table(cells, problem, preset)
+    phases = _phases_table(cells, problem, preset, everything)
     if phases is not None:
         section.tables.append(phases)
     section.tables.append(_dip_table(cells, problem, preset))
@@ -495,6 +500,8 @@ def _rliable_section(cells: list[Cell], preset: str, folder: Path) -> Section | 
     )
     loaded = []
     for problem in _problems(cells):
+        if split_corruption(problem)[1] is not None:
+            continue  # a wrong utility's cells are the robustness section's
         if return_range(problem) is None:
             section.text.append(_not_loaded(problem, "aggregate statistics"))
         else:
@@ -614,12 +621,32 @@ def build(store: Store, folder: Path) -> list[Section]:
     for preset in presets:
         problems = _problems([c for c in cells if c.preset == preset])
         sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
-        extra = (_claims_section(cells, preset), _rliable_section(cells, preset, folder))
+        extra = (
+            _claims_section(cells, preset),
+            _rliable_section(cells, preset, folder),
+            _robustness_section(cells, preset),
+        )
         sections += [s for s in extra if s is not None]
     cold = _cold_start_section(cells, cell_table, folder)
     sections += [cold] if cold is not None else []
     sections.append(_cost_section(cell_table))
     return sections
+
+
+def _robustness_section(cells: list[Cell], preset: str) -> Section | None:
+    tables = robustness_tables(cells, preset)
+    if not tables:
+        return None
+    section = Section(f"What a wrong utility costs ({preset})")
+    section.text.append(
+        "Each problem whose utility is corrupted (NAME+KIND@LEVEL, docs/robustness.md) against "
+        "the same problem with its true utility: per method, the mean return under the "
+        "corruption minus the method's own with the true utility (what the wrong heuristic "
+        f"takes away), and minus {method_label(paper_values.BASELINE)}'s (whether the method "
+        "still does as well as ignoring the heuristic)."
+    )
+    section.tables += [Table(header, rows, caption) for caption, header, rows in tables]
+    return section
 
 
 def _cold_start_section(cells: list[Cell], cell_table: pd.DataFrame, folder: Path):

@@ -17,6 +17,7 @@ import pandas as pd
 import dtguided.problems  # noqa: F401 (registers the paper's problems)
 from dtguided.algos.method import Method, get_method, method_names
 from dtguided.algos.presets import PRESETS
+from dtguided.problems.corrupted import SEPARATOR
 from dtguided.problems.problem import find_problem, problem_names
 
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
@@ -66,9 +67,18 @@ def method_order(name: str) -> tuple[int, int, str]:
 
 
 def problem_order(name: str) -> tuple[int, int, str]:
-    """Sort key: registration order, then unregistered problems by name."""
+    """Sort key: registration order, each problem followed by its corrupted ones (by their
+    corruption), then unregistered problems by name."""
     names = problem_names()
-    return (0, names.index(name), "") if name in names else (1, 0, name)
+    base, corruption = split_corruption(name)
+    return (0, names.index(base), corruption or "") if base in names else (1, 0, name)
+
+
+def split_corruption(name: str) -> tuple[str, str | None]:
+    """A problem's name as (the problem it corrupts, the corruption): ``("maze",
+    "inverted@1")`` for ``maze+inverted@1``, ``(name, None)`` for a problem as designed."""
+    base, separator, corruption = name.partition(SEPARATOR)
+    return (base, corruption) if separator else (name, None)
 
 
 def preset_order(preset: str) -> tuple[int, int, str]:

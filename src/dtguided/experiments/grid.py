@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
-from dtguided.algos.method import get_method, method_names
+from dtguided.algos.method import configure, get_method, method_names, reads_utility
 from dtguided.algos.presets import check_preset
 from dtguided.experiments.artifacts import write_agents
 from dtguided.experiments.executors import Executor, InProcessExecutor
@@ -24,6 +24,7 @@ from dtguided.experiments.jobs import (
 )
 from dtguided.experiments.store import CellData, CellKey, Store, StoreError
 from dtguided.plugins import loaded_plugins
+from dtguided.problems.corrupted import SEPARATOR, CorruptedProblem
 from dtguided.problems.problem import Problem, get_problem
 
 #: The paper's problems, each with its variants at the full scale (the maze sizes 3..8).
@@ -84,12 +85,14 @@ class GridSpec:
     def episodes_of(self, problem: str, variant: int | None) -> int:
         return self.cell_episodes.get((problem, variant), self.episodes)
 
-    def methods_on(self, problem: Problem, variant: int | None) -> tuple[str, ...]:
-        """The methods of this grid that run on ``problem`` at ``variant``."""
+    def methods_on(
+        self, problem: Problem, variant: int | None, preset: str = "paper"
+    ) -> tuple[str, ...]:
+        """The methods of this grid that run on ``problem`` at ``variant`` under ``preset``."""
         wanted = self.methods or problem.grid_methods or method_names()
         chosen = []
         for name in method_names():
-            if name in wanted and _supports(name, problem, variant):
+            if name in wanted and _refusal(name, problem, variant, preset) is None:
                 chosen.append(name)
         return tuple(chosen)
 
@@ -100,20 +103,43 @@ def _check_runs_somewhere(method: str, problems: Mapping[str, tuple]) -> None:
     reasons = []
     for name, variants in problems.items():
         for variant in variants:
-            try:
-                get_method(method).check(get_problem(name), variant)
+            reason = _refusal(method, get_problem(name), variant)
+            if reason is None:
                 return
-            except ValueError as error:
-                reasons.append(str(error))
+            reasons.append(reason)
     raise ValueError(f"{method} runs on no cell of this grid: {reasons[0]}")
 
 
-def _supports(method: str, problem: Problem, variant: int | None) -> bool:
+def _runnable(methods: Sequence[str], problems: Mapping[str, tuple]) -> tuple[str, ...]:
+    """A study's own methods that run on some cell of its problems (a method asked for by name
+    and running nowhere is refused instead: :func:`_check_runs_somewhere`)."""
+    return tuple(
+        method
+        for method in methods
+        if any(
+            _refusal(method, get_problem(name), variant) is None
+            for name, variants in problems.items()
+            for variant in variants
+        )
+    )
+
+
+def _refusal(
+    method: str, problem: Problem, variant: int | None, preset: str = "paper"
+) -> str | None:
+    """Why ``method`` does not run on the cell (None: it does): its ``check`` refuses it; or
+    the problem's utility is corrupted and the method reads none (its cell would repeat the
+    true problem's), or cannot take the corrupted one (PBRS a utility without a range)."""
+    corrupted = isinstance(problem, CorruptedProblem)
+    if corrupted and not reads_utility(get_method(method)):
+        return f"{method} reads no utility, so {problem.name}'s corruption changes nothing"
     try:
         get_method(method).check(problem, variant)
-    except ValueError:
-        return False
-    return True
+        if corrupted:
+            configure(method, problem, preset)
+    except ValueError as error:
+        return str(error)
+    return None
 
 
 SCALES = ("quick", "full")
@@ -127,8 +153,9 @@ def jobs(spec: GridSpec) -> Iterator[Job]:
         for name, variants in spec.problems.items():
             problem = get_problem(name)
             for group in problem.env_groups(variants):
+                running = {v: spec.methods_on(problem, v, preset) for v in group}
                 for method in method_names():
-                    supported = tuple(v for v in group if method in spec.methods_on(problem, v))
+                    supported = tuple(v for v in group if method in running[v])
                     by_episodes: dict[int, list] = {}
                     for variant in supported:
                         by_episodes.setdefault(spec.episodes_of(name, variant), []).append(variant)
@@ -258,7 +285,7 @@ def parse_variants(text: str) -> tuple[int, ...]:
     return tuple(int(t) for t in text.split(",") if t)
 
 
-STUDIES = ("paper", "beyond", "injection", "dqn")
+STUDIES = ("paper", "beyond", "injection", "dqn", "robustness")
 #: The ``beyond`` study's cells and their episodes per run: about 100,000 environment steps for
 #: a run whose episodes all hit the step cap (catch's episodes last 9 steps, whatever the
 #: policy), so that PPO gets the same order of experience on every problem
@@ -292,6 +319,31 @@ INJECTION_METHODS = (
 #: The ``dqn`` study's methods: the DT agent, DQN and DT-guided DQN with each fusion
 #: (``docs/dqn.md``), on the paper's problems.
 DQN_METHODS = ("dt", "dqn", "dt-dqn", "dt-dqn-boltzmann")
+#: The ``robustness`` study's methods: DT-guided PPO with the fixed and the adaptive
+#: schedule, the other ways to inject the utility, and the references (``docs/robustness.md``).
+ROBUSTNESS_METHODS = ("dt", "ppo", "dt-ppo", "dt-ppo-adaptive", *INJECTION_METHODS[3:])
+#: Its corruptions, each at two levels: ``inverted`` at 1 (the sign wrong) and 0.75 (the sign
+#: wrong at half the strength; 0.5 would be a flat utility, which PBRS and HuRL cannot read as
+#: a value); ``wrong-goal`` where the problem has a goal to move.
+ROBUSTNESS_CORRUPTIONS = (
+    "inverted@0.75",
+    "inverted@1",
+    "shuffled@0.5",
+    "shuffled@1",
+    "noisy@0.5",
+    "noisy@1",
+    "wrong-goal@0.5",
+    "wrong-goal@1",
+)
+#: The quick study: the fixed and adaptive schedules and the references, inverted utilities.
+ROBUSTNESS_QUICK = (("dt", "ppo", "dt-ppo", "dt-ppo-adaptive"), ("inverted@1",))
+#: Its problems, with their variants at each scale: cart pole and one maze (the 5x5 at full
+#: scale: the issue's goals are stated on it; every corruption of every maze size would be six
+#: times the study's cost, ``docs/robustness.md``).
+ROBUSTNESS_PROBLEMS = {
+    "cartpole": {"quick": (None,), "full": (None,)},
+    "maze": {"quick": (3,), "full": (5,)},
+}
 #: The quick ``beyond`` study: these cells, a tenth of the episodes.
 BEYOND_QUICK = (("doorkey", 5), ("maze", 16), ("catch", None))
 
@@ -305,6 +357,38 @@ def _beyond(quick: bool) -> tuple[dict[str, tuple], dict[tuple[str, int | None],
             problems[name] = (*problems.get(name, ()), variant)
     episodes = {cell: max(1, e // 10) if quick else e for cell, e in BEYOND_EPISODES.items()}
     return problems, episodes
+
+
+def _corrupted(
+    names: Sequence[str],
+    scale: str,
+    variants: Mapping[str, tuple[int, ...]] | None,
+    corruptions: Sequence[str],
+) -> dict[str, tuple]:
+    """The robustness study's problems: each named problem with its variants (given for it or
+    for the problem it corrupts, else the study's, else the scale's) and, for a problem named
+    without a corruption, the same problem under each of ``corruptions`` that it can take
+    (``wrong-goal`` only where it has a goal to move)."""
+    given = dict(variants or {})
+    chosen: dict[str, tuple] = {}
+    for name in names:
+        problem = get_problem(name)
+        base = problem.base.name if isinstance(problem, CorruptedProblem) else name
+        own = given.get(name) or given.get(base) or ROBUSTNESS_PROBLEMS.get(base, {}).get(scale)
+        chosen[name] = tuple(own or _variants_of(problem, scale))
+        if base != name:
+            continue
+        for corruption in corruptions:
+            try:
+                wrong = get_problem(f"{name}{SEPARATOR}{corruption}")
+            except ValueError:
+                continue
+            chosen[wrong.name] = chosen[name]
+    bases = {n.partition(SEPARATOR)[0] for n in chosen}
+    for name in given:
+        if name not in chosen and name not in bases:
+            raise ValueError(f"variants given for {name!r}, which is not among the problems")
+    return chosen
 
 
 def scale_spec(
@@ -325,7 +409,10 @@ def scale_spec(
     outside that table gets the scale's, and ``episodes`` overrides them all).
     ``study="injection"``: :data:`INJECTION_METHODS` on the paper's problems (the scale's
     variants and episodes) and the ``beyond`` study's cells (theirs).
-    ``study="dqn"``: :data:`DQN_METHODS` on the paper's problems."""
+    ``study="dqn"``: :data:`DQN_METHODS` on the paper's problems.
+    ``study="robustness"``: :data:`ROBUSTNESS_METHODS` on cart pole and a maze
+    (:data:`ROBUSTNESS_PROBLEMS`, or ``problems``) with the true utility and each of
+    :data:`ROBUSTNESS_CORRUPTIONS` (quick: :data:`ROBUSTNESS_QUICK`)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
@@ -339,7 +426,7 @@ def scale_spec(
                 name: chosen.get(name) or _variants_of(get_problem(name), scale)
                 for name in problems
             }
-        methods = methods or BEYOND_METHODS
+        methods = methods or _runnable(BEYOND_METHODS, chosen)
     elif study == "injection":
         chosen = default_problems(PAPER_PROBLEMS, scale)
         beyond, cell_episodes = _beyond(quick)
@@ -350,10 +437,16 @@ def scale_spec(
                 name: chosen.get(name) or _variants_of(get_problem(name), scale)
                 for name in problems
             }
-        methods = methods or INJECTION_METHODS
+        methods = methods or _runnable(INJECTION_METHODS, chosen)
     elif study == "dqn":
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
-        methods = methods or DQN_METHODS
+        methods = methods or _runnable(DQN_METHODS, chosen)
+    elif study == "robustness":
+        quick_methods, quick_corruptions = ROBUSTNESS_QUICK
+        corruptions = quick_corruptions if quick else ROBUSTNESS_CORRUPTIONS
+        chosen = _corrupted(problems or tuple(ROBUSTNESS_PROBLEMS), scale, variants, corruptions)
+        variants = None
+        methods = methods or _runnable(quick_methods if quick else ROBUSTNESS_METHODS, chosen)
     else:
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     for name, given in (variants or {}).items():

@@ -231,16 +231,34 @@ def problem_names() -> tuple[str, ...]:
     return tuple(_PROBLEMS)
 
 
+#: The corrupted problems built so far, by name (one instance each, as registered ones).
+_CORRUPTED: dict[str, Problem] = {}
+
+
 def get_problem(name: str) -> Problem:
-    if name not in _PROBLEMS:
+    """The registered problem ``name``, or a registered one with its utility corrupted:
+    ``"NAME+KIND@LEVEL"`` (``problems.corrupted``)."""
+    from dtguided.problems.corrupted import SEPARATOR, CorruptedProblem
+
+    base, separator, corruption = name.partition(SEPARATOR)
+    if base not in _PROBLEMS:
         raise ValueError(
-            f"unknown problem {name!r}; expected one of {', '.join(_PROBLEMS)} (a problem of "
-            "your own: register it in a module loaded with --plugin)"
+            f"unknown problem {base!r}; expected one of {', '.join(_PROBLEMS)} (a problem of "
+            "your own: register it in a module loaded with --plugin; one whose utility is "
+            f"wrong: NAME{SEPARATOR}KIND@LEVEL, e.g. cartpole{SEPARATOR}inverted@1)"
         )
-    return _PROBLEMS[name]
+    if not separator:
+        return _PROBLEMS[base]
+    if name not in _CORRUPTED:
+        problem = CorruptedProblem(_PROBLEMS[base], corruption)
+        _CORRUPTED[problem.name] = _CORRUPTED[name] = problem
+    return _CORRUPTED[name]
 
 
 def find_problem(name: str) -> Problem | None:
-    """The registered problem ``name``, or None (a store may hold problems of a plugin that
-    is not loaded)."""
-    return _PROBLEMS.get(name)
+    """The problem ``name`` (registered, or a registered one corrupted), or None (a store may
+    hold problems of a plugin that is not loaded)."""
+    try:
+        return get_problem(name)
+    except ValueError:
+        return None

@@ -21,7 +21,7 @@ cart pole's curve has no withdrawal dip, and no maze loses against the paper's u
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import jax
@@ -140,3 +140,28 @@ class DTGuidedPPO(Method):
                 distillation=0.0,
             )
         return cls(knowledge.utility, knowledge.fusion_prior, linear(10_000), learner_ppo(preset))
+
+
+@register_method
+@dataclass(frozen=True)
+class AdaptiveDTGuidedPPO(DTGuidedPPO):
+    """DT-guided PPO with ``--schedule adaptive`` (the competence rule, ``guidance.competence``):
+    a method of its own name, so that the grid runs it beside the fixed schedule (``--study
+    robustness``). Under ``original-code`` it keeps that preset's prior and PPO but not its
+    per-call schedule and ``current`` update, which the rule cannot ride on: the time schedule
+    under the cap is linear over 10,000 steps and the update ``stored``."""
+
+    name = "dt-ppo-adaptive"
+    label = "DT-guided PPO (adaptive)"
+    colour = "darkred"
+    hatch = "x"
+    summary = "DT-guided PPO whose w is also cut when guided episodes do worse than probes at w = 0"
+
+    schedule: GuidanceSchedule = field(default_factory=lambda: GuidanceSchedule("adaptive"))
+
+    @classmethod
+    def configure(cls, problem: Source, preset: str) -> AdaptiveDTGuidedPPO:
+        fixed = super().configure(problem, preset)
+        return replace(
+            fixed, schedule=GuidanceSchedule("adaptive", steps=10_000), update_guidance="stored"
+        )

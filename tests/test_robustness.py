@@ -1,0 +1,143 @@
+"""The robustness study's pieces: problems with a corrupted utility (``NAME+KIND@LEVEL``),
+the study's grid, and the report's cost-of-a-wrong-utility tables on known returns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_report import _cell
+
+from dtguided import cli
+from dtguided.algos import configure
+from dtguided.analysis.report import build
+from dtguided.experiments.grid import count_cells, jobs, scale_spec
+from dtguided.experiments.store import Store
+from dtguided.problems import get_problem
+from dtguided.problems.problem import find_problem
+
+
+def test_a_corrupted_problem_is_its_base_with_every_presets_utility_corrupted():
+    maze, wrong = get_problem("maze"), get_problem("maze+inverted@1.0")
+    assert wrong is get_problem("maze+inverted@1")  # one instance per corruption
+    assert (wrong.name, wrong.cell_name(5)) == ("maze+inverted@1", "maze5+inverted@1")
+    assert wrong.label == "Maze, inverted utility (P = 1)"
+    assert (wrong.return_range, wrong.variants, wrong.version) == (
+        maze.return_range,
+        maze.variants,
+        maze.version,
+    )
+    for preset in ("paper", "original-code"):
+        true, bad = maze.knowledge(preset), wrong.knowledge(preset)
+        assert bad.utility.name == f"{true.utility.name}/inverted@1"
+        assert (bad.fusion_prior, bad.dt_action) == (true.fusion_prior, true.dt_action)
+    env = wrong.env((5,))
+    np.testing.assert_array_equal(
+        wrong.params(env, 5, 3).openings, maze.params(maze.env((5,)), 5, 3).openings
+    )
+    assert configure("dt-ppo", wrong).utility.name == "maze-euclidean/inverted@1"
+    with pytest.raises(ValueError, match="'wrong-goal' moves a goal"):
+        get_problem("cartpole+wrong-goal@1")
+    with pytest.raises(ValueError, match="nothing to corrupt"):
+        get_problem("cartpole+none")
+    with pytest.raises(ValueError, match=r"unknown problem 'corridor'.*NAME\+KIND@LEVEL"):
+        get_problem("corridor+inverted@1")
+    assert find_problem("corridor+inverted@1") is None
+
+
+def test_the_robustness_grid_runs_only_the_methods_a_corruption_changes():
+    quick = scale_spec("quick", study="robustness")
+    assert dict(quick.problems) == {
+        "cartpole": (None,),
+        "cartpole+inverted@1": (None,),
+        "maze": (3,),
+        "maze+inverted@1": (3,),
+    }
+    assert count_cells(quick) == 14  # 4 methods on each true problem, 3 (not PPO) corrupted
+    full = scale_spec("full", study="robustness")
+    assert {name for name in full.problems if name.startswith("cartpole+")} == {
+        f"cartpole+{c}"
+        for c in (
+            "inverted@0.75",
+            "inverted@1",
+            "shuffled@0.5",
+            "shuffled@1",
+            "noisy@0.5",
+            "noisy@1",
+        )
+    }  # no wrong-goal: cart pole has no goal to move
+    assert full.problems["maze+wrong-goal@1"] == (5,)
+    ran = {(job.problem, job.method) for job in jobs(full)}
+    assert ("maze", "ppo") in ran and ("maze+inverted@1", "ppo") not in ran
+    assert ("maze+inverted@1", "pbrs-ppo") in ran
+    assert ("maze+noisy@1", "pbrs-ppo") not in ran  # a noisy utility has no range to read
+    assert ("maze+noisy@1", "mask-ppo") not in ran  # ... and marks no impossible action
+    assert ("maze", "mask-ppo") in ran and ("cartpole", "mask-ppo") not in ran
+    assert count_cells(full) == 127
+    sized = scale_spec(
+        "full", study="robustness", problems=["maze+shuffled@1"], variants={"maze": (3, 4)}
+    )
+    assert dict(sized.problems) == {"maze+shuffled@1": (3, 4)}
+    assert "ppo" not in sized.methods  # a study's own method that runs nowhere is left out
+    with pytest.raises(ValueError, match="reads no utility"):
+        scale_spec("quick", study="robustness", problems=["cartpole+inverted@1"], methods=["ppo"])
+
+
+@pytest.mark.slow
+def test_the_cost_tables_on_known_returns(tmp_path):
+    """Maze 5, 10 runs of 100 episodes: PPO returns 0 throughout; DT-guided PPO 0.5 with the
+    true utility and -0.5 inverted for the first 50 episodes, 0.5 after."""
+    from dataclasses import replace
+
+    inverted = np.concatenate([np.full((10, 50), -0.5), np.full((10, 50), 0.5)], axis=1)
+    with Store(tmp_path) as store:
+        store.write_cell(_cell("ppo", np.zeros((10, 100))))
+        store.write_cell(_cell("dt-ppo", np.full((10, 100), 0.5)))
+        wrong = _cell("dt-ppo", inverted)
+        store.write_cell(replace(wrong, key=replace(wrong.key, problem="maze+inverted@1")))
+    with Store(tmp_path, read_only=True) as store:
+        sections = build(store, tmp_path)
+    section = next(s for s in sections if s.title.startswith("What a wrong utility costs"))
+    cost = {t.caption.split(":")[0]: t for t in section.tables}
+    assert section.tables[0].header == ["corruption", "DT-guided PPO"]
+    # all episodes: a mean of 0 against the true utility's 0.5; first 50: -0.5 against PPO's 0
+    assert cost["Maze (maze5), all episodes"].rows == [["inverted@1", "-0.50 [-0.50, -0.50]"]]
+    assert cost["Maze (maze5), first 50"].rows == [["inverted@1", "-0.50 [-0.50, -0.50]"]]
+    last = [t for t in section.tables if t.caption.startswith("Maze (maze5), last 50")]
+    assert [t.rows for t in last] == [
+        [["inverted@1", "+0.00 [+0.00, +0.00]"]],
+        [["inverted@1", "+0.50 [+0.50, +0.50]"]],
+    ]
+    # The corrupted maze has its own section; rliable's aggregates leave it out.
+    assert any(s.title.startswith("Maze, inverted utility (P = 1)") for s in sections)
+    aggregate = next(s for s in sections if s.title.startswith("Aggregate"))
+    assert not any("inverted" in t.header[0] for t in aggregate.tables)
+
+
+@pytest.mark.slow
+def test_reproduce_the_robustness_study_on_a_tiny_grid(tmp_path, capsys):
+    out = tmp_path / "robust"
+    argv = [
+        "reproduce",
+        "--study",
+        "robustness",
+        "--problems",
+        "maze+inverted@1",
+        "--sizes",
+        "3",
+        "--agents",
+        "dt,dt-ppo-adaptive",
+        "--seeds",
+        "2",
+        "--episodes",
+        "3",
+        "--out",
+        str(out),
+    ]
+    assert cli.main(argv) == 0
+    report = (out / "report.md").read_text()
+    assert "## Maze, inverted utility (P = 1) (paper)" in report
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["reproduce", "--problems", "maze+upside-down", "--out", str(tmp_path / "x")])
+    assert exit_info.value.code == 2
+    assert "unknown utility corruption 'upside-down'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
