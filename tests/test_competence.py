@@ -27,31 +27,29 @@ def _episode(state, episode_return, steps=1):
 
 
 def test_the_cap_is_cut_by_welchs_t_after_each_probe():
-    assert (PROBE_EVERY, WINDOW, competence.THRESHOLD, competence.RATE) == (20, 8, 1.0, 1.0)
+    assert (PROBE_EVERY, WINDOW, competence.THRESHOLD, competence.RATE) == (20, 8, 0.0, 1.0)
     state = start()
-    for _ in range(PROBE_EVERY - 1):  # episodes 0..18: guided
-        assert not probing(state)
-        np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.7)
-        state = _episode(state, 50.0)
-    assert probing(state)  # episode 19: the first probe, acted at w = 0
+    assert probing(state)  # episode 0: the first probe, acted at w = 0
     assert float(competence.weight(state, jnp.float32(0.7))) == 0.0
     state = _episode(state, 20.0)
     assert float(state.cap) == 1.0  # one probe: no comparison yet
-    guided = [9.0, 10.0, 8.0, 11.0, 9.0, 10.0, 12.0, 8.0]  # episodes 31..38, the last 8 guided
-    for episode in range(20, 39):
-        state = _episode(state, guided[episode - 31] if episode >= 31 else 30.0)
+    guided = [9.0, 10.0, 8.0, 11.0, 9.0, 10.0, 12.0, 8.0]  # episodes 12..19, the last 8 guided
+    for episode in range(1, PROBE_EVERY):
+        assert not probing(state)
+        np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.7)
+        state = _episode(state, guided[episode - 12] if episode >= 12 else 30.0)
     assert probing(state)
-    state = _episode(state, 35.0, steps=3)  # episode 39: the second probe
+    state = _episode(state, 35.0, steps=3)  # episode 20: the second probe
     # Welch's t of the last 8 guided returns against the probes (20, 35), by hand:
     # means 9.625 and 27.5, variances 1.9821 and 112.5, se = sqrt(1.9821/8 + 112.5/2) = 7.5166,
-    # t = -2.3781 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = exp(-(2.3781 - 1)).
+    # t = -2.3781 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = exp(-2.3781).
     assert float(welch_t(state.guided, state.guided_count, state.probes, state.probe_count)) == (
         pytest.approx(-2.3781016, abs=1e-5)
     )
-    assert float(state.cap) == pytest.approx(0.2520566, abs=1e-6)
-    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.2520566, rtol=1e-6)
-    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.1)), 0.1)
-    assert (int(state.episodes), int(state.guided_count), int(state.probe_count)) == (40, 38, 2)
+    assert float(state.cap) == pytest.approx(0.0927264, abs=1e-6)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.0927264, rtol=1e-5)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.05)), 0.05)
+    assert (int(state.episodes), int(state.guided_count), int(state.probe_count)) == (21, 19, 2)
 
 
 def test_welchs_t_degenerate_cases_and_the_ring():
@@ -107,7 +105,7 @@ def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
     good = train(cartpole.runs(adaptive, seeds, episodes))
     inverted = replace(adaptive, utility=cartpole.utility_named(f"{base.utility.name}/inverted@1"))
     bad = train(cartpole.runs(inverted, seeds, episodes))
-    probes = (np.arange(episodes) + 1) % PROBE_EVERY == 0
+    probes = np.arange(episodes) % PROBE_EVERY == 0
     for result in (good, bad):
         assert np.all(result.guidance_weights[:, probes] == 0.0)
     scheduled = np.clip(1 - (good.end_steps - 1) / base.schedule.steps, 0, 1)

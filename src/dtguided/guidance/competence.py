@@ -1,15 +1,17 @@
 """Competence-based guidance: w falls when the guided policy does worse than the network alone.
 
-Every :data:`PROBE_EVERY`-th episode of a run is a *probe*, acted by the network alone (w = 0);
-the others are guided at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. At the end of
-each probe the returns of the last :data:`WINDOW` guided episodes are compared with those of
-the last :data:`WINDOW` probes by Welch's t statistic; where the guided ones are worse by more
-than :data:`THRESHOLD` standard errors the cap is cut,
+One episode in :data:`PROBE_EVERY` of a run (the first, then every PROBE_EVERY-th) is a
+*probe*, acted by the network alone (w = 0); the others are guided at ``min(w(t), cap)``,
+``w(t)`` the time schedule's weight. At the end of each probe the returns of the last
+:data:`WINDOW` guided episodes are compared with those of the last :data:`WINDOW` probes by
+Welch's t statistic; where the guided ones are worse by more than :data:`THRESHOLD` standard
+errors the cap is cut,
 
     cap <- cap * exp(-RATE * max(0, -t - THRESHOLD)),
 
 and it never rises again: while the utility helps (the guided returns are not worse) w follows
-the time schedule. The decision is taken at episode ends, not at updates, so a harmful utility
+the time schedule. A threshold of 0 cuts on any shortfall: a wrong cut costs little (the
+network alone was doing as well), a late one costs the run (``docs/robustness.md``). The decision is taken at episode ends, not at updates, so a harmful utility
 is noticed within the first rollout, before the network has changed: on cart pole with an
 inverted utility a rollout of 2,048 steps is about 200 episodes. A probe's transitions are
 on-policy data like any other (each stores the guidance term it acted with).
@@ -26,13 +28,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-#: One episode in PROBE_EVERY is a probe (the PROBE_EVERY-th, 2 PROBE_EVERY-th, ...): 5% of the
-#: episodes are acted without the utility, which is what the rule costs a good utility early on.
+#: One episode in PROBE_EVERY is a probe (episodes 0, PROBE_EVERY, 2 PROBE_EVERY, ...): 5% of
+#: the episodes are acted without the utility, which is what the rule costs a good utility.
 PROBE_EVERY = 20
 #: Episodes of each kind the comparison looks back over (the most recent ones).
 WINDOW = 8
 #: Standard errors by which the guided returns must fall short before the cap is cut.
-THRESHOLD = 1.0
+THRESHOLD = 0.0
 #: How hard a shortfall cuts: the cap's log falls by RATE per standard error beyond THRESHOLD.
 RATE = 1.0
 
@@ -57,7 +59,7 @@ def start() -> Competence:
 
 def probing(competence: Competence) -> jax.Array:
     """Whether the episode under way is a probe (acted with w = 0)."""
-    return (competence.episodes + 1) % PROBE_EVERY == 0
+    return competence.episodes % PROBE_EVERY == 0
 
 
 def weight(competence: Competence, scheduled: jax.Array) -> jax.Array:
