@@ -85,27 +85,43 @@ def test_the_robustness_grid_runs_only_the_methods_a_corruption_changes():
 @pytest.mark.slow
 def test_the_cost_tables_on_known_returns(tmp_path):
     """Maze 5, 10 runs of 100 episodes: PPO returns 0 throughout; DT-guided PPO 0.5 with the
-    true utility and -0.5 inverted for the first 50 episodes, 0.5 after."""
+    true utility and -0.5 inverted for the first 50 episodes, 0.5 after; with the adaptive
+    schedule 0.46 with the true utility and 0 inverted."""
     from dataclasses import replace
 
     inverted = np.concatenate([np.full((10, 50), -0.5), np.full((10, 50), 0.5)], axis=1)
+
+    def wrong(method, returns):
+        cell = _cell(method, returns)
+        return replace(cell, key=replace(cell.key, problem="maze+inverted@1"))
+
     with Store(tmp_path) as store:
         store.write_cell(_cell("ppo", np.zeros((10, 100))))
         store.write_cell(_cell("dt-ppo", np.full((10, 100), 0.5)))
-        wrong = _cell("dt-ppo", inverted)
-        store.write_cell(replace(wrong, key=replace(wrong.key, problem="maze+inverted@1")))
+        store.write_cell(wrong("dt-ppo", inverted))
+        store.write_cell(_cell("dt-ppo-adaptive", np.full((10, 100), 0.46)))
+        store.write_cell(wrong("dt-ppo-adaptive", np.zeros((10, 100))))
     with Store(tmp_path, read_only=True) as store:
         sections = build(store, tmp_path)
     section = next(s for s in sections if s.title.startswith("What a wrong utility costs"))
-    cost = {t.caption.split(":")[0]: t for t in section.tables}
-    assert section.tables[0].header == ["corruption", "DT-guided PPO"]
+    goals, *tables = section.tables
+    # 0.46 of the fixed schedule's 0.5 over PPO's 0: 92% kept; inverted, the adaptive
+    # schedule's last 50 (0) is within PPO's interval ([0, 0]), the fixed one's (0.5) is not.
+    assert goals.rows == [
+        ["maze5", "92% [92%, 92%]: met", "0.00 [0.00, 0.00]", "0.00: within", "0.50: outside"]
+    ]
+    cost = {t.caption.split(":")[0]: t for t in tables}
+    assert tables[0].header == ["corruption", "DT-guided PPO", "DT-guided PPO (adaptive)"]
     # all episodes: a mean of 0 against the true utility's 0.5; first 50: -0.5 against PPO's 0
-    assert cost["Maze (maze5), all episodes"].rows == [["inverted@1", "-0.50 [-0.50, -0.50]"]]
-    assert cost["Maze (maze5), first 50"].rows == [["inverted@1", "-0.50 [-0.50, -0.50]"]]
-    last = [t for t in section.tables if t.caption.startswith("Maze (maze5), last 50")]
+    flat = "-0.46 [-0.46, -0.46]"  # the adaptive schedule: 0 under the corruption, 0.46 not
+    assert cost["Maze (maze5), all episodes"].rows == [["inverted@1", "-0.50 [-0.50, -0.50]", flat]]
+    assert cost["Maze (maze5), first 50"].rows == [
+        ["inverted@1", "-0.50 [-0.50, -0.50]", "+0.00 [+0.00, +0.00]"]
+    ]
+    last = [t for t in tables if t.caption.startswith("Maze (maze5), last 50")]
     assert [t.rows for t in last] == [
-        [["inverted@1", "+0.00 [+0.00, +0.00]"]],
-        [["inverted@1", "+0.50 [+0.50, +0.50]"]],
+        [["inverted@1", "+0.00 [+0.00, +0.00]", flat]],
+        [["inverted@1", "+0.50 [+0.50, +0.50]", "+0.00 [+0.00, +0.00]"]],
     ]
     # The corrupted maze has its own section; rliable's aggregates leave it out.
     assert any(s.title.startswith("Maze, inverted utility (P = 1)") for s in sections)
@@ -141,3 +157,21 @@ def test_reproduce_the_robustness_study_on_a_tiny_grid(tmp_path, capsys):
     assert exit_info.value.code == 2
     assert "unknown utility corruption 'upside-down'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_a_corrupted_problems_cell_is_train_with_the_corrupted_utility():
+    """The grid's cell of ``maze+inverted@1`` and ``dtguided train --utility-corruption
+    inverted`` on the maze are one training program: the same returns, bit for bit."""
+    from dataclasses import replace
+
+    from dtguided.algos import train
+
+    maze, wrong = get_problem("maze"), get_problem("maze+inverted@1")
+    method = configure("dt-ppo-adaptive", maze)
+    by_option = replace(method, utility=maze.utility_named(f"{method.utility.name}/inverted@1"))
+    seeds = (0, 1, 2)
+    grid = train(wrong.runs(configure("dt-ppo-adaptive", wrong), seeds, 4, (3,)))
+    option = train(maze.runs(by_option, seeds, 4, (3,)))
+    np.testing.assert_array_equal(grid.returns, option.returns)
+    np.testing.assert_array_equal(grid.guidance_weights, option.guidance_weights)

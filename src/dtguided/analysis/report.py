@@ -48,7 +48,7 @@ from dtguided.analysis.results import (
     variant_order,
     variants_of,
 )
-from dtguided.analysis.robustness import robustness_tables
+from dtguided.analysis.robustness import goals_table, robustness_tables
 from dtguided.analysis.statistics import (
     Estimate,
     bootstrap_dip,
@@ -637,6 +637,8 @@ def _robustness_section(cells: list[Cell], preset: str) -> Section | None:
     tables = robustness_tables(cells, preset)
     if not tables:
         return None
+    goals = goals_table(cells, preset)
+    tables = tables if goals is None else [goals, *tables]
     section = Section(f"What a wrong utility costs ({preset})")
     section.text.append(
         "Each problem whose utility is corrupted (NAME+KIND@LEVEL, docs/robustness.md) against "

@@ -77,6 +77,30 @@ def paired_relative_gain(
     return Estimate(float(gain(treated, baseline)), float(low), float(high))
 
 
+def paired_gain_share(
+    candidate: np.ndarray,
+    reference: np.ndarray,
+    baseline: np.ndarray,
+    confidence: float = 0.95,
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> Estimate:
+    """``(mean(candidate) - mean(baseline)) / (mean(reference) - mean(baseline))``: the share
+    of the reference's gain over the baseline that the candidate keeps, bootstrap over paired
+    runs (run i of all three used the same seed)."""
+    runs = [np.asarray(a, float) for a in (candidate, reference, baseline)]
+    rng = np.random.default_rng(seed)
+    index = rng.integers(0, runs[0].size, (resamples, runs[0].size))
+
+    def share(c, r, b):
+        return (c.mean(axis=-1) - b.mean(axis=-1)) / (r.mean(axis=-1) - b.mean(axis=-1))
+
+    samples = share(*(a[index] for a in runs))
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(samples, [tail, 1.0 - tail])
+    return Estimate(float(share(*runs)), float(low), float(high))
+
+
 def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
     """The trailing ``window``-point mean along the last axis (shorter windows at the start)."""
     window = max(1, min(window, values.shape[-1]))

@@ -11,9 +11,11 @@ errors the cap is cut,
 
 and it never rises again: while the utility helps (the guided returns are not worse) w follows
 the time schedule. A threshold of 0 cuts on any shortfall: a wrong cut costs little (the
-network alone was doing as well), a late one costs the run (``docs/robustness.md``). The decision is taken at episode ends, not at updates, so a harmful utility
-is noticed within the first rollout, before the network has changed: on cart pole with an
-inverted utility a rollout of 2,048 steps is about 200 episodes. A probe's transitions are
+network alone was doing as well), a late one costs the run (``docs/robustness.md``).
+
+The decision is taken at episode ends, not at updates, so a harmful utility is noticed within
+the first rollout, before the network has changed: on cart pole with an inverted utility a
+rollout of 2,048 steps is more than 100 episodes. A probe's transitions are
 on-policy data like any other (each stores the guidance term it acted with).
 
 Everything here is a pure function of one run's state (vmapped over runs by the training
