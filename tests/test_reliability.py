@@ -83,3 +83,59 @@ def test_same_command_same_numbers(tmp_path):
             capture_output=True,
         )
     assert _episodes(tmp_path / "a") == _episodes(tmp_path / "b")
+
+
+_ORPHAN_DRIVER = """
+import multiprocessing, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from dtguided.experiments.executors import pin_worker
+
+
+def report_pid(path):
+    with open(path, "w") as file:
+        file.write(str(os.getpid()))
+    time.sleep(120)
+
+
+if __name__ == "__main__":
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(
+        1, mp_context=context, initializer=pin_worker,
+        initargs=([], context.Value("i", 0), context.Queue()),
+    )
+    pool.submit(report_pid, sys.argv[1])
+    time.sleep(120)
+"""
+
+
+@pytest.mark.slow
+def test_a_pool_worker_stops_when_its_driver_is_killed(tmp_path):
+    """A killed grid driver leaves no worker training on (an orphan held a core for the rest
+    of its job once)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script, pid_file = tmp_path / "driver.py", tmp_path / "worker.pid"
+    script.write_text(_ORPHAN_DRIVER)
+    driver = subprocess.Popen([sys.executable, str(script), str(pid_file)])
+    try:
+        deadline = time.monotonic() + 60
+        while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        worker = int(pid_file.read_text())
+        os.kill(driver.pid, signal.SIGKILL)
+        driver.wait()
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.2)
+        os.kill(worker, signal.SIGKILL)
+        raise AssertionError("the worker outlived its driver by 15 s")
+    finally:
+        driver.kill()

@@ -19,6 +19,8 @@ import gc
 import multiprocessing
 import os
 import queue
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Protocol
@@ -47,10 +49,25 @@ class InProcessExecutor:
 _worker_progress: multiprocessing.Queue | None = None
 
 
+#: How often a pool worker checks that the driver that started it is still there.
+DRIVER_CHECK_SECONDS = 2.0
+
+
+def _exit_without_driver(driver: int) -> None:
+    """Stop this worker once its driver is gone (killed, crashed): its job's cells would have
+    nowhere to go, and an orphan would hold a core for the rest of its job."""
+    while True:
+        time.sleep(DRIVER_CHECK_SECONDS)
+        if os.getppid() != driver:
+            os._exit(1)
+
+
 def pin_worker(cores: list[int], counter, messages) -> None:
-    """Pin this worker to its own core and make XLA single-threaded, before JAX starts."""
+    """Pin this worker to its own core and make XLA single-threaded, before JAX starts; and
+    have it stop when the driver does."""
     global _worker_progress
     _worker_progress = messages
+    threading.Thread(target=_exit_without_driver, args=(os.getppid(),), daemon=True).start()
     with counter.get_lock():
         index = counter.value
         counter.value += 1
