@@ -27,29 +27,45 @@ def _episode(state, episode_return, steps=1):
 
 
 def test_the_cap_is_cut_by_welchs_t_after_each_probe():
-    assert (PROBE_EVERY, WINDOW, competence.THRESHOLD, competence.RATE) == (20, 8, 0.0, 1.0)
+    knobs = (PROBE_EVERY, competence.PROBE_EVERY_UNPROVEN, competence.PROVEN, WINDOW)
+    assert (*knobs, competence.THRESHOLD, competence.RATE) == (25, 4, 1.0, 8, 0.0, 1.0)
     state = start()
     assert probing(state)  # episode 0: the first probe, acted at w = 0
     assert float(competence.weight(state, jnp.float32(0.7))) == 0.0
     state = _episode(state, 20.0)
-    assert float(state.cap) == 1.0  # one probe: no comparison yet
-    guided = [9.0, 10.0, 8.0, 11.0, 9.0, 10.0, 12.0, 8.0]  # episodes 12..19, the last 8 guided
-    for episode in range(1, PROBE_EVERY):
+    assert float(state.cap) == 1.0 and not bool(state.proven)  # one probe: no comparison
+    for episode_return in (9.0, 10.0, 8.0):  # episodes 1..3: guided (one probe in 4 unproven)
         assert not probing(state)
         np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.7)
-        state = _episode(state, guided[episode - 12] if episode >= 12 else 30.0)
+        state = _episode(state, episode_return)
     assert probing(state)
-    state = _episode(state, 35.0, steps=3)  # episode 20: the second probe
-    # Welch's t of the last 8 guided returns against the probes (20, 35), by hand:
-    # means 9.625 and 27.5, variances 1.9821 and 112.5, se = sqrt(1.9821/8 + 112.5/2) = 7.5166,
-    # t = -2.3781 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = exp(-2.3781).
+    state = _episode(state, 35.0, steps=3)  # episode 4: the second probe
+    # Welch's t of the guided returns (9, 10, 8) against the probes (20, 35), by hand:
+    # means 9 and 27.5, variances 1 and 112.5, se = sqrt(1/3 + 112.5/2) = 7.5222,
+    # t = -2.4594 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = exp(-2.4594).
     assert float(welch_t(state.guided, state.guided_count, state.probes, state.probe_count)) == (
-        pytest.approx(-2.3781016, abs=1e-5)
+        pytest.approx(-2.4593903, abs=1e-5)
     )
-    assert float(state.cap) == pytest.approx(0.0927264, abs=1e-6)
-    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.0927264, rtol=1e-5)
+    assert float(state.cap) == pytest.approx(0.0854871, abs=1e-6)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.0854871, rtol=1e-5)
     np.testing.assert_allclose(competence.weight(state, jnp.float32(0.05)), 0.05)
-    assert (int(state.episodes), int(state.guided_count), int(state.probe_count)) == (21, 19, 2)
+    assert (int(state.guided_count), int(state.probe_count), bool(state.proven)) == (3, 2, False)
+    kinds = []
+    for _ in range(8):
+        kinds.append(bool(probing(state)))
+        state = _episode(state, 5.0 if kinds[-1] else 9.0)
+    assert kinds == [False, False, False, True] * 2  # still one in 4: not proven
+
+
+def test_a_proven_utility_is_probed_one_episode_in_25():
+    state = start()
+    kinds = []
+    for _ in range(60):  # guided 50 (and a little spread), probes 20: t far above 1
+        kinds.append(bool(probing(state)))
+        state = _episode(state, 20.0 if kinds[-1] else 50.0 + len(kinds) % 3)
+    probes = [episode for episode, probe in enumerate(kinds) if probe]
+    assert probes == [0, 4, 29, 54]  # proven after the second probe: 24 guided between
+    assert bool(state.proven) and float(state.cap) == 1.0
 
 
 def test_welchs_t_degenerate_cases_and_the_ring():
@@ -71,11 +87,11 @@ def test_the_cap_never_rises_and_holds_while_guided_episodes_do_better():
     state = start()
     for episode in range(4 * PROBE_EVERY):
         state = _episode(state, 5.0 if probing(state) else 80.0 + episode % 3)
-    assert float(state.cap) == 1.0 and int(state.probe_count) == 4
+    assert float(state.cap) == 1.0 and int(state.probe_count) == 5
     cut_once = state._replace(cap=jnp.float32(0.3))
     for _ in range(PROBE_EVERY):
         cut_once = _episode(cut_once, 5.0 if probing(cut_once) else 80.0)
-    assert float(cut_once.cap) == pytest.approx(0.3)
+    assert float(cut_once.cap) == pytest.approx(0.3)  # episodes 0, 4, 29, 54, 79: 5 probes
 
 
 def test_adaptive_names_competence_and_is_refused_where_it_cannot_apply():
@@ -91,10 +107,11 @@ def test_adaptive_names_competence_and_is_refused_where_it_cannot_apply():
 
 @pytest.mark.slow
 def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
-    """Cart pole, 8 seeds, 120 episodes (the first rollout: the network has not changed). The
-    true utility keeps the linear schedule's w on every guided episode of every seed; the
-    inverted one (cart pole's utility times -1) has its w cut below half the schedule's by
-    episode 100 in at least 7 of 8 seeds (measured: ...)."""
+    """Cart pole, 8 seeds, 120 episodes. The true utility keeps the linear schedule's w on
+    every guided episode of every seed, with few probes in the first 50 episodes (measured: 3
+    in seven seeds, 6 in one); the inverted one (cart pole's utility times -1) has its w cut
+    below half the schedule's by episode 100 in at least 7 of 8 seeds (measured: below 0.1 of
+    it in all 8)."""
     from dtguided.algos import configure, train
     from dtguided.problems import get_problem
 
@@ -105,12 +122,13 @@ def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
     good = train(cartpole.runs(adaptive, seeds, episodes))
     inverted = replace(adaptive, utility=cartpole.utility_named(f"{base.utility.name}/inverted@1"))
     bad = train(cartpole.runs(inverted, seeds, episodes))
-    probes = np.arange(episodes) % PROBE_EVERY == 0
-    for result in (good, bad):
-        assert np.all(result.guidance_weights[:, probes] == 0.0)
     scheduled = np.clip(1 - (good.end_steps - 1) / base.schedule.steps, 0, 1)
-    np.testing.assert_allclose(good.guidance_weights[:, ~probes], scheduled[:, ~probes], 1e-5)
+    probes = good.guidance_weights == 0.0  # the logged w of a probe is 0
+    assert np.all(probes[:, [0, 4]])
+    early_probes = probes[:, :50].sum(axis=1)
+    assert early_probes.max() <= 8 and early_probes.mean() <= 4
+    np.testing.assert_allclose(good.guidance_weights[~probes], scheduled[~probes], 1e-5)
     scheduled = np.clip(1 - (bad.end_steps - 1) / base.schedule.steps, 0, 1)
     ratio = bad.guidance_weights[:, 99] / scheduled[:, 99]
     assert np.sum(ratio < 0.5) >= 7, ratio
-    assert good.returns[:, ~probes].mean() > bad.returns[:, ~probes].mean() + 20
+    assert good.returns[~probes].mean() > bad.returns.mean() + 20

@@ -108,20 +108,28 @@ def test_the_cost_tables_on_known_returns(tmp_path):
     # 0.46 of the fixed schedule's 0.5 over PPO's 0: 92% kept; inverted, the adaptive
     # schedule's last 50 (0) is within PPO's interval ([0, 0]), the fixed one's (0.5) is not.
     assert goals.rows == [
-        ["maze5", "92% [92%, 92%]: met", "0.00 [0.00, 0.00]", "0.00: within", "0.50: outside"]
+        [
+            "maze5",
+            "92% [92%, 92%]: met",
+            "0.00 [0.00, 0.00]",
+            "0.00 (within; +0.00 [+0.00, +0.00])",
+            "0.50 (outside; +0.50 [+0.50, +0.50])",
+        ]
     ]
     cost = {t.caption.split(":")[0]: t for t in tables}
     assert tables[0].header == ["corruption", "DT-guided PPO", "DT-guided PPO (adaptive)"]
     # all episodes: a mean of 0 against the true utility's 0.5; first 50: -0.5 against PPO's 0
     flat = "-0.46 [-0.46, -0.46]"  # the adaptive schedule: 0 under the corruption, 0.46 not
-    assert cost["Maze (maze5), all episodes"].rows == [["inverted@1", "-0.50 [-0.50, -0.50]", flat]]
+    assert cost["Maze (maze5), all episodes"].rows == [
+        ["`inverted@1`", "-0.50 [-0.50, -0.50]", flat]
+    ]
     assert cost["Maze (maze5), first 50"].rows == [
-        ["inverted@1", "-0.50 [-0.50, -0.50]", "+0.00 [+0.00, +0.00]"]
+        ["`inverted@1`", "-0.50 [-0.50, -0.50]", "+0.00 [+0.00, +0.00]"]
     ]
     last = [t for t in tables if t.caption.startswith("Maze (maze5), last 50")]
     assert [t.rows for t in last] == [
-        [["inverted@1", "+0.00 [+0.00, +0.00]", flat]],
-        [["inverted@1", "+0.50 [+0.50, +0.50]", "+0.00 [+0.00, +0.00]"]],
+        [["`inverted@1`", "+0.00 [+0.00, +0.00]", flat]],
+        [["`inverted@1`", "+0.50 [+0.50, +0.50]", "+0.00 [+0.00, +0.00]"]],
     ]
     # The corrupted maze has its own section; rliable's aggregates leave it out.
     assert any(s.title.startswith("Maze, inverted utility (P = 1)") for s in sections)

@@ -67,13 +67,10 @@ def _problem_names(text: str) -> tuple[str, ...]:
     """Registered problems, or registered ones with a corrupted utility (``maze+inverted@1``)."""
     from dtguided.problems import get_problem
 
-    names = tuple(n for n in text.split(",") if n)
-    for name in names:
-        try:
-            get_problem(name)
-        except ValueError as error:
-            raise argparse.ArgumentTypeError(str(error)) from None
-    return names
+    try:  # by their own names: cartpole+inverted@1.0 is cartpole+inverted@1
+        return tuple(get_problem(n).name for n in text.split(",") if n)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _variant_spec(text: str) -> tuple[str, tuple[int, ...]]:

@@ -48,7 +48,7 @@ class Policy:
                 env_steps,
                 minibatches,
                 episode_step,
-                self.method.start_adaptation(),
+                (),  # no adaptation apart from training: the time schedule's w at the clock
             ).logits
         weight = jnp.float32(self.guidance_weight)
         return fuse(

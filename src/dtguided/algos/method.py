@@ -27,6 +27,7 @@ grid, the store, the report and the command line read the registry.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
 
@@ -170,7 +171,7 @@ class Method:
         adaptation,
     ) -> Decision:
         """``episode_step``: the steps already taken in the current episode; ``adaptation``:
-        the run's :meth:`adapt` state."""
+        the run's :meth:`adapt` state in training, ``()`` for a saved agent acting apart."""
         raise NotImplementedError
 
     def start_adaptation(self) -> Any:
@@ -262,6 +263,17 @@ def _plain(value: Any) -> Any:
 
 
 _METHODS: dict[str, type[Method]] = {}
+#: What :meth:`Method.decide` takes, checked at registration (plugins written for fewer).
+DECIDE_ARGUMENTS = (
+    "self",
+    "params",
+    "obs",
+    "utilities",
+    "env_steps",
+    "minibatches",
+    "episode_step",
+    "adaptation",
+)
 
 
 def register_method(method: type[Method]) -> type[Method]:
@@ -287,6 +299,12 @@ def register_method(method: type[Method]) -> type[Method]:
         owners = (k for k in method.__mro__ if issubclass(k, Method) and k is not Method)
         if not any(role in owner.__dict__ for owner in owners):
             raise ValueError(f"method {shown!r} must define its {role!r}")
+    decide = inspect.signature(method.decide).parameters.values()
+    if len(decide) < len(DECIDE_ARGUMENTS) and not any(p.kind is p.VAR_POSITIONAL for p in decide):
+        raise ValueError(
+            f"method {shown!r}: decide takes ({', '.join(DECIDE_ARGUMENTS)}); an older "
+            "plugin needs the new arguments added (docs/architecture.md)"
+        )
     if method.name in _METHODS and _METHODS[method.name] is not method:
         raise ValueError(f"a method named {method.name!r} is already registered")
     _METHODS[method.name] = method

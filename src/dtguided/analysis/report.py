@@ -54,6 +54,7 @@ from dtguided.analysis.statistics import (
     bootstrap_dip,
     bootstrap_mean,
     paired_relative_gain,
+    window_means,
 )
 from dtguided.experiments.store import Store
 
@@ -190,12 +191,6 @@ def _curve_table(cells: list[Cell], problem: str) -> Table | None:
 PHASES = (("first 50", 0, 50), ("first 100", 0, 100), ("last 50", -50, None))
 
 
-def _window(returns: np.ndarray, start: int, end: int | None) -> np.ndarray:
-    """Each run's mean return over ``returns[:, start:end]`` (slicing clamps: the whole run
-    where it is shorter)."""
-    return returns[:, start:end].mean(axis=1)
-
-
 def _phases_table(
     cells: list[Cell], problem: str, preset: str, everything: list[Cell]
 ) -> Table | None:
@@ -214,11 +209,11 @@ def _phases_table(
                 continue
             row = [_row_label(problem, variant), method_label(method)]
             for _, start, end in PHASES:
-                ours = _window(cell.returns, start, end)
+                ours = window_means(cell.returns, start, end)
                 row.append(_fmt(bootstrap_mean(ours)))
                 paired = base is not None and method != baseline
                 if paired and np.array_equal(base.seeds, cell.seeds):
-                    row.append(_fmt(bootstrap_mean(ours - _window(base.returns, start, end))))
+                    row.append(_fmt(bootstrap_mean(ours - window_means(base.returns, start, end))))
                 else:
                     row.append("-")
             rows.append(row)

@@ -17,8 +17,7 @@ import pandas as pd
 import dtguided.problems  # noqa: F401 (registers the paper's problems)
 from dtguided.algos.method import Method, get_method, method_names
 from dtguided.algos.presets import PRESETS
-from dtguided.problems.corrupted import SEPARATOR
-from dtguided.problems.problem import find_problem, problem_names
+from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
 
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
 #: (none is a built-in method's colour).

@@ -26,7 +26,8 @@ from dtguided.analysis.results import (
     problem_label,
     split_corruption,
 )
-from dtguided.analysis.statistics import bootstrap_mean, paired_gain_share
+from dtguided.analysis.statistics import bootstrap_mean, paired_gain_share, window_means
+from dtguided.problems.problem import SEPARATOR
 
 #: The tables of each task: (phase, first episode, end, reference), the end negative from the
 #: end of the run; the reference is the method itself with the true utility, or PPO.
@@ -38,16 +39,14 @@ TABLES = (
 )
 
 
-def _window(returns: np.ndarray, start: int, end: int | None) -> np.ndarray:
-    return returns[:, start:end].mean(axis=1)
-
-
 def _difference(cell: Cell | None, reference: Cell | None, start: int, end: int | None) -> str:
     """``cell``'s mean return minus ``reference``'s over the phase, paired by seed [95% CI];
     "-" where either is missing or their seeds differ."""
     if cell is None or reference is None or not np.array_equal(cell.seeds, reference.seeds):
         return "-"
-    gap = bootstrap_mean(_window(cell.returns, start, end) - _window(reference.returns, start, end))
+    gap = bootstrap_mean(
+        window_means(cell.returns, start, end) - window_means(reference.returns, start, end)
+    )
     return f"{gap.mean:+.2f} [{gap.low:+.2f}, {gap.high:+.2f}]"
 
 
@@ -77,7 +76,7 @@ def robustness_tables(cells: list[Cell], preset: str) -> list[tuple[str, list[st
         for phase, start, end, against in TABLES:
             rows = []
             for name in wrong:
-                row = [split_corruption(name)[1]]
+                row = [f"`{split_corruption(name)[1]}`"]
                 for method in methods:
                     true = find(cells, base, method, preset, variant)
                     reference = true if against == "true" else ppo
@@ -100,57 +99,79 @@ def robustness_tables(cells: list[Cell], preset: str) -> list[tuple[str, list[st
     return tables
 
 
-#: The adaptive schedule's method, the fixed one's and the corruption its second goal is on.
-ADAPTIVE, FIXED, INVERTED = "dt-ppo-adaptive", "dt-ppo", "inverted@1"
+#: The methods of the goals: the adaptive schedule, the fixed one; the corruption of the second.
+ADAPTIVE_METHOD, FIXED_METHOD, INVERTED = "dt-ppo-adaptive", "dt-ppo", "inverted@1"
 #: The first goal: the share of the fixed schedule's early gain the adaptive one keeps.
 KEPT_GAIN = 0.9
 
 
+def _paired(*cells: Cell | None) -> bool:
+    return all(c is not None for c in cells) and all(
+        np.array_equal(c.seeds, cells[0].seeds) for c in cells
+    )
+
+
+def _kept_gain(adaptive: Cell, fixed: Cell, ppo: Cell) -> str:
+    """The share of the fixed schedule's first-50 gain over PPO that the adaptive one keeps,
+    where the fixed schedule's gain is clearly above 0 (else the share means nothing)."""
+    first = [window_means(c.returns, 0, 50) for c in (adaptive, fixed, ppo)]
+    if bootstrap_mean(first[1] - first[2]).low <= 0:
+        return "n/a (no early gain to keep)"
+    kept = paired_gain_share(*first)
+    verdict = "met" if kept.mean >= KEPT_GAIN else "not met"
+    return f"{kept.mean:.0%} [{kept.low:.0%}, {kept.high:.0%}]: {verdict}"
+
+
+def _final(cell: Cell | None, ppo: Cell, bound) -> str:
+    """A cell's last-50 mean against PPO's 95% CI, and their paired difference [95% CI]."""
+    if not _paired(cell, ppo):
+        return "-"
+    last = window_means(cell.returns, -50, None)
+    gap = bootstrap_mean(last - window_means(ppo.returns, -50, None))
+    within = "within" if bound.low <= last.mean() <= bound.high else "outside"
+    return f"{last.mean():.2f} ({within}; {gap.mean:+.2f} [{gap.low:+.2f}, {gap.high:+.2f}])"
+
+
 def goals_table(cells: list[Cell], preset: str) -> tuple[str, list[str], list] | None:
-    """(caption, header, rows) of the goals, one row per task with the cells they need."""
+    """(caption, header, rows) of the goals, one row per task with an adaptive cell."""
     baseline = paper_values.BASELINE
     rows = []
-    for base, variant in sorted({(split_corruption(c.problem)[0], c.variant) for c in cells}):
-        ppo, fixed, adaptive = (
-            find(cells, base, m, preset, variant) for m in (baseline, FIXED, ADAPTIVE)
+    tasks = {(split_corruption(c.problem)[0], c.variant) for c in cells if c.preset == preset}
+    for base, variant in sorted(tasks, key=lambda t: (t[0], -1 if t[1] is None else t[1])):
+
+        def at(problem: str, method: str, variant=variant) -> Cell | None:
+            return find(cells, problem, method, preset, variant)
+
+        wrong = f"{base}{SEPARATOR}{INVERTED}"
+        adaptive, wrong_adaptive = at(base, ADAPTIVE_METHOD), at(wrong, ADAPTIVE_METHOD)
+        ppo, fixed = at(base, baseline), at(base, FIXED_METHOD)
+        if ppo is None or (adaptive is None and wrong_adaptive is None):
+            continue
+        bound = bootstrap_mean(window_means(ppo.returns, -50, None))
+        rows.append(
+            [
+                cell_name(base, variant),
+                _kept_gain(adaptive, fixed, ppo) if _paired(adaptive, fixed, ppo) else "-",
+                f"{bound.mean:.2f} [{bound.low:.2f}, {bound.high:.2f}]",
+                _final(wrong_adaptive, ppo, bound),
+                _final(at(wrong, FIXED_METHOD), ppo, bound),
+            ]
         )
-        wrong = f"{base}+{INVERTED}"
-        row = [cell_name(base, variant)]
-        if ppo is not None and fixed is not None and adaptive is not None:
-            first = [_window(c.returns, 0, 50) for c in (adaptive, fixed, ppo)]
-            kept = paired_gain_share(*first)
-            verdict = "met" if kept.mean >= KEPT_GAIN else "not met"
-            row.append(f"{kept.mean:.0%} [{kept.low:.0%}, {kept.high:.0%}]: {verdict}")
-        else:
-            row.append("-")
-        bound = bootstrap_mean(_window(ppo.returns, -50, None)) if ppo is not None else None
-        row.append(
-            "-" if bound is None else f"{bound.mean:.2f} [{bound.low:.2f}, {bound.high:.2f}]"
-        )
-        for method in (ADAPTIVE, FIXED):
-            cell = find(cells, wrong, method, preset, variant)
-            if cell is None or bound is None:
-                row.append("-")
-                continue
-            mean = float(_window(cell.returns, -50, None).mean())
-            within = "within" if bound.low <= mean <= bound.high else "outside"
-            row.append(f"{mean:.2f}: {within}")
-        if row[1:] != ["-"] * 4:
-            rows.append(row)
     if not rows:
         return None
     header = [
         "task",
         "early gain kept (first 50)",
         f"{method_label(baseline)} last 50",
-        f"adaptive, {INVERTED}, last 50",
-        f"fixed, {INVERTED}, last 50",
+        f"adaptive, `{INVERTED}`, last 50",
+        f"fixed, `{INVERTED}`, last 50",
     ]
     caption = (
         "The adaptive schedule's goals: the share of the fixed schedule's gain over "
         f"{method_label(baseline)} in the first 50 episodes that it keeps with the true utility "
-        f"(goal: at least {KEPT_GAIN:.0%}; paired by seed, 95% CI), and with the inverted "
-        f"utility its mean return over the last 50 episodes against "
-        f"{method_label(baseline)}'s 95% CI (goal: within), the fixed schedule's beside it."
+        f"(goal: at least {KEPT_GAIN:.0%}; paired by seed, 95% CI); and with the inverted "
+        "utility its mean return over the last 50 episodes, within or outside "
+        f"{method_label(baseline)}'s 95% CI (the goal: within), with the paired difference "
+        f"from {method_label(baseline)}'s [95% CI]; the fixed schedule's beside it."
     )
     return caption, header, rows

@@ -31,6 +31,12 @@ def bootstrap_mean(
     return Estimate(float(values.mean()), float(low), float(high))
 
 
+def window_means(returns: np.ndarray, start: int, end: int | None) -> np.ndarray:
+    """Each run's mean return over ``returns[:, start:end]`` (``[runs, E]``; negative indices
+    from the end; slicing clamps: the whole run where it is shorter)."""
+    return returns[:, start:end].mean(axis=1)
+
+
 def phase_means(returns: np.ndarray, window: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """Per-run mean return over the first and the last ``window`` episodes (``[runs, E]``)."""
     window = min(window, returns.shape[1])

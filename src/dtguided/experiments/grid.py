@@ -24,8 +24,8 @@ from dtguided.experiments.jobs import (
 )
 from dtguided.experiments.store import CellData, CellKey, Store, StoreError
 from dtguided.plugins import loaded_plugins
-from dtguided.problems.corrupted import SEPARATOR, CorruptedProblem
-from dtguided.problems.problem import Problem, get_problem
+from dtguided.problems.corrupted import CorruptedProblem
+from dtguided.problems.problem import SEPARATOR, Problem, get_problem
 
 #: The paper's problems, each with its variants at the full scale (the maze sizes 3..8).
 PAPER_PROBLEMS = ("cartpole", "maze")
@@ -75,12 +75,12 @@ class GridSpec:
         for name, variants in self.problems.items():
             if not variants:
                 raise ValueError(f"problem {name!r} needs at least one variant")
-            problem = get_problem(name)
+            problem = get_problem(name)  # by its own name: cartpole+inverted@1.0 is ...@1
             problem.check_available()
-            problems[name] = tuple(problem.check_variant(v) for v in variants)
+            problems[problem.name] = tuple(problem.check_variant(v) for v in variants)
         object.__setattr__(self, "problems", problems)
         for method in self.methods or ():
-            _check_runs_somewhere(method, problems)
+            _check_runs_somewhere(method, problems, self.presets)
 
     def episodes_of(self, problem: str, variant: int | None) -> int:
         return self.cell_episodes.get((problem, variant), self.episodes)
@@ -97,31 +97,32 @@ class GridSpec:
         return tuple(chosen)
 
 
-def _check_runs_somewhere(method: str, problems: Mapping[str, tuple]) -> None:
+def _check_runs_somewhere(
+    method: str, problems: Mapping[str, tuple], presets: Sequence[str]
+) -> None:
     """Refuse a method asked for by name that none of the grid's cells can run, with the
     method's own reason (rather than a grid of 0 cells)."""
-    reasons = []
+    reasons = list(_refusals(method, problems, presets))
+    if None not in reasons:
+        raise ValueError(f"{method} runs on no cell of this grid: {reasons[0]}")
+
+
+def _refusals(
+    method: str, problems: Mapping[str, tuple], presets: Sequence[str]
+) -> Iterator[str | None]:
+    """:func:`_refusal` of ``method`` on every cell of the problems, under every preset."""
     for name, variants in problems.items():
         for variant in variants:
-            reason = _refusal(method, get_problem(name), variant)
-            if reason is None:
-                return
-            reasons.append(reason)
-    raise ValueError(f"{method} runs on no cell of this grid: {reasons[0]}")
+            for preset in presets:
+                yield _refusal(method, get_problem(name), variant, preset)
 
 
-def _runnable(methods: Sequence[str], problems: Mapping[str, tuple]) -> tuple[str, ...]:
+def _runnable(
+    methods: Sequence[str], problems: Mapping[str, tuple], presets: Sequence[str]
+) -> tuple[str, ...]:
     """A study's own methods that run on some cell of its problems (a method asked for by name
     and running nowhere is refused instead: :func:`_check_runs_somewhere`)."""
-    return tuple(
-        method
-        for method in methods
-        if any(
-            _refusal(method, get_problem(name), variant) is None
-            for name, variants in problems.items()
-            for variant in variants
-        )
-    )
+    return tuple(m for m in methods if None in _refusals(m, problems, presets))
 
 
 def _refusal(
@@ -321,7 +322,18 @@ INJECTION_METHODS = (
 DQN_METHODS = ("dt", "dqn", "dt-dqn", "dt-dqn-boltzmann")
 #: The ``robustness`` study's methods: DT-guided PPO with the fixed and the adaptive
 #: schedule, the other ways to inject the utility, and the references (``docs/robustness.md``).
-ROBUSTNESS_METHODS = ("dt", "ppo", "dt-ppo", "dt-ppo-adaptive", *INJECTION_METHODS[3:])
+ROBUSTNESS_METHODS = (
+    "dt",
+    "ppo",
+    "dt-ppo",
+    "dt-ppo-adaptive",
+    "pbrs-ppo",
+    "hurl-ppo",
+    "jsrl-ppo",
+    "kl-ppo",
+    "mask-ppo",
+    "bc-dt-ppo",
+)
 #: Its corruptions, each at two levels: ``inverted`` at 1 (the sign wrong) and 0.75 (the sign
 #: wrong at half the strength; 0.5 would be a flat utility, which PBRS and HuRL cannot read as
 #: a value); ``wrong-goal`` where the problem has a goal to move.
@@ -335,14 +347,23 @@ ROBUSTNESS_CORRUPTIONS = (
     "wrong-goal@0.5",
     "wrong-goal@1",
 )
-#: The quick study: the fixed and adaptive schedules and the references, inverted utilities.
-ROBUSTNESS_QUICK = (("dt", "ppo", "dt-ppo", "dt-ppo-adaptive"), ("inverted@1",))
+#: The quick study: the fixed and adaptive schedules and the references...
+ROBUSTNESS_QUICK_METHODS = ("dt", "ppo", "dt-ppo", "dt-ppo-adaptive")
+#: ... with the inverted utilities.
+ROBUSTNESS_QUICK_CORRUPTIONS = ("inverted@1",)
 #: Its problems, with their variants at each scale: cart pole and one maze (the 5x5 at full
 #: scale: the issue's goals are stated on it; every corruption of every maze size would be six
 #: times the study's cost, ``docs/robustness.md``).
 ROBUSTNESS_PROBLEMS = {
     "cartpole": {"quick": (None,), "full": (None,)},
     "maze": {"quick": (3,), "full": (5,)},
+}
+#: Each study's methods (the paper's: each problem's ``grid_methods``).
+STUDY_METHODS = {
+    "beyond": BEYOND_METHODS,
+    "injection": INJECTION_METHODS,
+    "dqn": DQN_METHODS,
+    "robustness": ROBUSTNESS_METHODS,
 }
 #: The quick ``beyond`` study: these cells, a tenth of the episodes.
 BEYOND_QUICK = (("doorkey", 5), ("maze", 16), ("catch", None))
@@ -359,35 +380,38 @@ def _beyond(quick: bool) -> tuple[dict[str, tuple], dict[tuple[str, int | None],
     return problems, episodes
 
 
-def _corrupted(
-    names: Sequence[str],
-    scale: str,
-    variants: Mapping[str, tuple[int, ...]] | None,
-    corruptions: Sequence[str],
-) -> dict[str, tuple]:
-    """The robustness study's problems: each named problem with its variants (given for it or
-    for the problem it corrupts, else the study's, else the scale's) and, for a problem named
-    without a corruption, the same problem under each of ``corruptions`` that it can take
-    (``wrong-goal`` only where it has a goal to move)."""
-    given = dict(variants or {})
+def _corrupted(names: Sequence[str], scale: str, corruptions: Sequence[str]) -> dict[str, tuple]:
+    """The robustness study's problems: each named problem with the study's variants (else
+    the scale's) and, for a problem named without a corruption, the same problem under each of
+    ``corruptions`` that it can take (``wrong-goal`` only where it has a goal to move)."""
     chosen: dict[str, tuple] = {}
     for name in names:
         problem = get_problem(name)
-        base = problem.base.name if isinstance(problem, CorruptedProblem) else name
-        own = given.get(name) or given.get(base) or ROBUSTNESS_PROBLEMS.get(base, {}).get(scale)
-        chosen[name] = tuple(own or _variants_of(problem, scale))
-        if base != name:
+        base = problem.base.name if isinstance(problem, CorruptedProblem) else problem.name
+        own = ROBUSTNESS_PROBLEMS.get(base, {}).get(scale)
+        chosen[problem.name] = tuple(own or _variants_of(problem, scale))
+        if base != problem.name:
             continue
         for corruption in corruptions:
             try:
-                wrong = get_problem(f"{name}{SEPARATOR}{corruption}")
+                wrong = get_problem(f"{base}{SEPARATOR}{corruption}")
             except ValueError:
                 continue
-            chosen[wrong.name] = chosen[name]
-    bases = {n.partition(SEPARATOR)[0] for n in chosen}
-    for name in given:
-        if name not in chosen and name not in bases:
+            chosen[wrong.name] = chosen[base]
+    return chosen
+
+
+def _with_variants(
+    chosen: dict[str, tuple], variants: Mapping[str, tuple[int, ...]] | None
+) -> dict[str, tuple]:
+    """``chosen`` with the given variants of each problem, on its corrupted forms too."""
+    chosen = {get_problem(name).name: given for name, given in chosen.items()}
+    for name, given in (variants or {}).items():
+        matched = [n for n in chosen if n == name or n.partition(SEPARATOR)[0] == name]
+        if not matched:
             raise ValueError(f"variants given for {name!r}, which is not among the problems")
+        for problem in matched:
+            chosen[problem] = tuple(given)
     return chosen
 
 
@@ -412,7 +436,8 @@ def scale_spec(
     ``study="dqn"``: :data:`DQN_METHODS` on the paper's problems.
     ``study="robustness"``: :data:`ROBUSTNESS_METHODS` on cart pole and a maze
     (:data:`ROBUSTNESS_PROBLEMS`, or ``problems``) with the true utility and each of
-    :data:`ROBUSTNESS_CORRUPTIONS` (quick: :data:`ROBUSTNESS_QUICK`)."""
+    :data:`ROBUSTNESS_CORRUPTIONS` (quick: :data:`ROBUSTNESS_QUICK_METHODS` and
+    :data:`ROBUSTNESS_QUICK_CORRUPTIONS`)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
@@ -426,7 +451,6 @@ def scale_spec(
                 name: chosen.get(name) or _variants_of(get_problem(name), scale)
                 for name in problems
             }
-        methods = methods or _runnable(BEYOND_METHODS, chosen)
     elif study == "injection":
         chosen = default_problems(PAPER_PROBLEMS, scale)
         beyond, cell_episodes = _beyond(quick)
@@ -437,22 +461,18 @@ def scale_spec(
                 name: chosen.get(name) or _variants_of(get_problem(name), scale)
                 for name in problems
             }
-        methods = methods or _runnable(INJECTION_METHODS, chosen)
     elif study == "dqn":
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
-        methods = methods or _runnable(DQN_METHODS, chosen)
     elif study == "robustness":
-        quick_methods, quick_corruptions = ROBUSTNESS_QUICK
-        corruptions = quick_corruptions if quick else ROBUSTNESS_CORRUPTIONS
-        chosen = _corrupted(problems or tuple(ROBUSTNESS_PROBLEMS), scale, variants, corruptions)
-        variants = None
-        methods = methods or _runnable(quick_methods if quick else ROBUSTNESS_METHODS, chosen)
+        corruptions = ROBUSTNESS_QUICK_CORRUPTIONS if quick else ROBUSTNESS_CORRUPTIONS
+        chosen = _corrupted(problems or tuple(ROBUSTNESS_PROBLEMS), scale, corruptions)
     else:
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
-    for name, given in (variants or {}).items():
-        if name not in chosen:
-            raise ValueError(f"variants given for {name!r}, which is not among the problems")
-        chosen[name] = tuple(given)
+    chosen = _with_variants(chosen, variants)
+    if not methods and study != "paper":
+        quick_robustness = study == "robustness" and quick
+        own = ROBUSTNESS_QUICK_METHODS if quick_robustness else STUDY_METHODS[study]
+        methods = _runnable(own, chosen, presets)
     return GridSpec(
         seeds=tuple(range(seeds or (4 if quick else 100))),
         episodes=episodes or (100 if quick else 500),

@@ -1,11 +1,13 @@
 """Competence-based guidance: w falls when the guided policy does worse than the network alone.
 
-One episode in :data:`PROBE_EVERY` of a run (the first, then every PROBE_EVERY-th) is a
-*probe*, acted by the network alone (w = 0); the others are guided at ``min(w(t), cap)``,
-``w(t)`` the time schedule's weight. At the end of each probe the returns of the last
-:data:`WINDOW` guided episodes are compared with those of the last :data:`WINDOW` probes by
-Welch's t statistic; where the guided ones are worse by more than :data:`THRESHOLD` standard
-errors the cap is cut,
+Some episodes of a run are *probes*, acted by the network alone (w = 0); the others are guided
+at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. The first episode is a probe, then
+one in :data:`PROBE_EVERY_UNPROVEN` until the utility has *proven* itself (the last comparison's
+t at least :data:`PROVEN`), one in :data:`PROBE_EVERY` while it has: probing is what the rule
+costs a good utility, so it probes often only while it does not know. At the end of each probe
+the returns of the last :data:`WINDOW` guided episodes are compared with those of the last
+:data:`WINDOW` probes by Welch's t statistic; where the guided ones are worse by more than
+:data:`THRESHOLD` standard errors the cap is cut,
 
     cap <- cap * exp(-RATE * max(0, -t - THRESHOLD)),
 
@@ -15,12 +17,12 @@ network alone was doing as well), a late one costs the run (``docs/robustness.md
 
 The decision is taken at episode ends, not at updates, so a harmful utility is noticed within
 the first rollout, before the network has changed: on cart pole with an inverted utility a
-rollout of 2,048 steps is more than 100 episodes. A probe's transitions are
-on-policy data like any other (each stores the guidance term it acted with).
+rollout of 2,048 steps is more than 100 episodes. A probe's transitions are on-policy data like
+any other (each stores the guidance term it acted with).
 
 Everything here is a pure function of one run's state (vmapped over runs by the training
-loop); the knobs are module constants, so that a stored run's configuration names them by the
-schedule's kind alone.
+loop); the knobs are module constants, which a stored run's configuration lists
+(:func:`knobs`).
 """
 
 from __future__ import annotations
@@ -30,9 +32,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-#: One episode in PROBE_EVERY is a probe (episodes 0, PROBE_EVERY, 2 PROBE_EVERY, ...): 5% of
-#: the episodes are acted without the utility, which is what the rule costs a good utility.
-PROBE_EVERY = 20
+#: One episode in PROBE_EVERY is a probe while the utility has proven itself (4%)...
+PROBE_EVERY = 25
+#: ... and one in PROBE_EVERY_UNPROVEN before, or once it no longer has.
+PROBE_EVERY_UNPROVEN = 4
+#: The t statistic (guided minus probes) at which the utility has proven itself.
+PROVEN = 1.0
 #: Episodes of each kind the comparison looks back over (the most recent ones).
 WINDOW = 8
 #: Standard errors by which the guided returns must fall short before the cap is cut.
@@ -45,7 +50,8 @@ class Competence(NamedTuple):
     """One run's competence state: the cap on w and the recent returns of each kind."""
 
     cap: jax.Array  # float32: the most w may be on a guided episode
-    episodes: jax.Array  # int32: episodes finished
+    since_probe: jax.Array  # int32: guided episodes finished since the last probe
+    proven: jax.Array  # bool: the last comparison's t was at least PROVEN
     guided: jax.Array  # float32 [WINDOW]: returns of the last guided episodes (a ring)
     guided_count: jax.Array  # int32: guided episodes finished
     probes: jax.Array  # float32 [WINDOW]: returns of the last probes (a ring)
@@ -53,15 +59,23 @@ class Competence(NamedTuple):
 
 
 def start() -> Competence:
-    """A run's state before its first episode: cap 1, nothing seen."""
+    """A run's state before its first episode: cap 1, nothing seen, a probe due."""
     zero = jnp.int32(0)
     empty = jnp.zeros(WINDOW, jnp.float32)
-    return Competence(jnp.float32(1.0), zero, empty, zero, empty, zero)
+    due = jnp.int32(PROBE_EVERY)
+    return Competence(jnp.float32(1.0), due, jnp.bool_(False), empty, zero, empty, zero)
+
+
+def knobs() -> dict:
+    """The rule's constants, for a stored run's configuration."""
+    names = ("PROBE_EVERY", "PROBE_EVERY_UNPROVEN", "PROVEN", "WINDOW", "THRESHOLD", "RATE")
+    return {name.lower(): globals()[name] for name in names}
 
 
 def probing(competence: Competence) -> jax.Array:
     """Whether the episode under way is a probe (acted with w = 0)."""
-    return competence.episodes % PROBE_EVERY == 0
+    every = jnp.where(competence.proven, PROBE_EVERY, PROBE_EVERY_UNPROVEN)
+    return competence.since_probe >= every - 1
 
 
 def weight(competence: Competence, scheduled: jax.Array) -> jax.Array:
@@ -73,8 +87,9 @@ def welch_t(a: jax.Array, a_count: jax.Array, b: jax.Array, b_count: jax.Array) 
     """Welch's t of ``mean(a) - mean(b)`` over the first ``min(count, WINDOW)`` entries of each
     ring; 0 with fewer than two of either, or where both spreads are 0 and the means equal."""
     n_a, n_b = jnp.minimum(a_count, WINDOW), jnp.minimum(b_count, WINDOW)
-    mean_a, var_a = _moments(a, n_a)
-    mean_b, var_b = _moments(b, n_b)
+    offset = a[0]  # equal returns then differ by exactly 0 (float32 means need not agree)
+    mean_a, var_a = _moments(a - offset, n_a)
+    mean_b, var_b = _moments(b - offset, n_b)
     se = jnp.sqrt(var_a / jnp.maximum(n_a, 1) + var_b / jnp.maximum(n_b, 1))
     gap = mean_a - mean_b
     t = jnp.where(se > 0, gap / jnp.where(se > 0, se, 1.0), jnp.sign(gap) * jnp.inf)
@@ -111,6 +126,8 @@ def observe(competence: Competence, done: jax.Array, episode_return: jax.Array) 
     guided_count = competence.guided_count + (done & ~probe).astype(jnp.int32)
     probe_count = competence.probe_count + (done & probe).astype(jnp.int32)
     t = welch_t(guided, guided_count, probes, probe_count)
-    cap = jnp.where(done & probe, cut(competence.cap, t), competence.cap)
-    episodes = competence.episodes + done.astype(jnp.int32)
-    return Competence(cap, episodes, guided, guided_count, probes, probe_count)
+    compared = done & probe
+    cap = jnp.where(compared, cut(competence.cap, t), competence.cap)
+    proven = jnp.where(compared, t >= PROVEN, competence.proven)
+    since = jnp.where(compared, 0, competence.since_probe + (done & ~probe).astype(jnp.int32))
+    return Competence(cap, since, proven, guided, guided_count, probes, probe_count)

@@ -6,7 +6,8 @@ own code)."""
 # The paper's problems register first (the legend's order), then DoorKey, then the Gymnax ones.
 import dtguided.problems.cartpole  # noqa: I001 (the order of registration)
 import dtguided.problems.maze
-import dtguided.problems.doorkey  # noqa: F401
+import dtguided.problems.doorkey
+import dtguided.problems.corrupted  # noqa: F401 (lets get_problem build NAME+KIND@LEVEL)
 from dtguided.problems import (  # noqa: F401 (registers them)
     acrobot,
     breakout,

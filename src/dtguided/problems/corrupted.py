@@ -16,14 +16,12 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
+import dtguided.problems.problem as registry
 from dtguided.envs.base import Env
 from dtguided.guidance.corruption import level_text, parse
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
-from dtguided.problems.problem import Problem
-
-#: Between a problem's name and its corruption's in a corrupted problem's name.
-SEPARATOR = "+"
+from dtguided.problems.problem import SEPARATOR, Problem
 
 
 class CorruptedProblem(Problem):
@@ -39,6 +37,7 @@ class CorruptedProblem(Problem):
         self.label = f"{base.label}, {wrong.kind} utility (P = {level_text(wrong.level)})"
         self.return_range = base.return_range
         self.variants = base.variants
+        self.grid_methods = base.grid_methods
         self.has_expert = base.has_expert
         self.version = base.version
         self.knowledge("paper")  # refuses here a corruption the problem cannot take
@@ -80,3 +79,6 @@ class CorruptedProblem(Problem):
 
     def cell_name(self, variant: int | None) -> str:
         return f"{self.base.cell_name(variant)}{SEPARATOR}{self.corruption}"
+
+
+registry.corrupted_problem = CorruptedProblem

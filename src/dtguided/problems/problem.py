@@ -8,7 +8,7 @@ pretraining variant for TL PPO where it has them, and its label. Registered once
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -212,6 +212,11 @@ def register_problem(problem: Problem) -> Problem:
     for attribute in ("name", "label", "return_range"):
         if getattr(problem, attribute, None) is None:
             raise ValueError(f"a problem needs the attribute {attribute!r}")
+    if SEPARATOR in problem.name:
+        raise ValueError(
+            f"problem name {problem.name!r}: {SEPARATOR!r} names a corrupted utility "
+            "(NAME+KIND@LEVEL); choose another name"
+        )
     if problem.name in _PROBLEMS and type(_PROBLEMS[problem.name]) is not type(problem):
         raise ValueError(f"a problem named {problem.name!r} is already registered")
     flag = problem.variants.flag if problem.variants is not None else None
@@ -231,15 +236,18 @@ def problem_names() -> tuple[str, ...]:
     return tuple(_PROBLEMS)
 
 
+#: Between a problem's name and its corruption's in a corrupted problem's name.
+SEPARATOR = "+"
 #: The corrupted problems built so far, by name (one instance each, as registered ones).
 _CORRUPTED: dict[str, Problem] = {}
+#: What builds a corrupted problem from its base and corruption: ``problems.corrupted``'s
+#: class, which sets it on import (it imports this module, not this module it).
+corrupted_problem: Callable[[Problem, str], Problem] | None = None
 
 
 def get_problem(name: str) -> Problem:
     """The registered problem ``name``, or a registered one with its utility corrupted:
     ``"NAME+KIND@LEVEL"`` (``problems.corrupted``)."""
-    from dtguided.problems.corrupted import SEPARATOR, CorruptedProblem
-
     base, separator, corruption = name.partition(SEPARATOR)
     if base not in _PROBLEMS:
         raise ValueError(
@@ -250,7 +258,7 @@ def get_problem(name: str) -> Problem:
     if not separator:
         return _PROBLEMS[base]
     if name not in _CORRUPTED:
-        problem = CorruptedProblem(_PROBLEMS[base], corruption)
+        problem = corrupted_problem(_PROBLEMS[base], corruption)
         _CORRUPTED[problem.name] = _CORRUPTED[name] = problem
     return _CORRUPTED[name]
 

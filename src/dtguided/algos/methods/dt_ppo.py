@@ -85,8 +85,8 @@ class DTGuidedPPO(Method):
     ) -> Decision:
         del episode_step
         weight = self.schedule.weight(env_steps, minibatches)
-        if self.schedule.adapts:  # the cap of the run's competence, 0 on a probe episode
-            weight = competence.weight(adaptation, weight)
+        if self.schedule.adapts and adaptation != ():  # () : a saved agent, acting apart
+            weight = competence.weight(adaptation, weight)  # capped, 0 on a probe episode
         log_prior = self.prior.log_prob(utilities)
         if self.schedule.per_state:  # w(s) = w * decisiveness(s), kept with the prior term
             log_prior = decisiveness(log_prior) * log_prior
@@ -96,6 +96,12 @@ class DTGuidedPPO(Method):
 
     def start_adaptation(self):
         return competence.start() if self.schedule.adapts else ()
+
+    def describe(self) -> dict:
+        described = super().describe()
+        if self.schedule.adapts:  # the rule's constants are part of what a run did
+            described["competence"] = competence.knobs()
+        return described
 
     def adapt(self, adaptation, decision, done, episode_return):
         del decision
@@ -158,6 +164,14 @@ class AdaptiveDTGuidedPPO(DTGuidedPPO):
     summary = "DT-guided PPO whose w is also cut when guided episodes do worse than probes at w = 0"
 
     schedule: GuidanceSchedule = field(default_factory=lambda: GuidanceSchedule("adaptive"))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.schedule.adapts:
+            raise ValueError(
+                f"{self.name} is DT-guided PPO with the adaptive schedule; for the "
+                f"{self.schedule.kind!r} schedule use dt-ppo"
+            )
 
     @classmethod
     def configure(cls, problem: Source, preset: str) -> AdaptiveDTGuidedPPO:
