@@ -21,7 +21,7 @@ cart pole's curve has no withdrawal dip, and no maze loses against the paper's u
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 import jax
@@ -175,7 +175,9 @@ class AdaptiveDTGuidedPPO(DTGuidedPPO):
 
     @classmethod
     def configure(cls, problem: Source, preset: str) -> AdaptiveDTGuidedPPO:
-        fixed = super().configure(problem, preset)
-        return replace(
-            fixed, schedule=GuidanceSchedule("adaptive", steps=10_000), update_guidance="stored"
+        fixed = DTGuidedPPO.configure(problem, preset)
+        settings = {f.name: getattr(fixed, f.name) for f in fields(fixed)}
+        settings.update(
+            schedule=GuidanceSchedule("adaptive", steps=10_000), update_guidance="stored"
         )
+        return cls(**settings)
