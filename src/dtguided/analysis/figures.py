@@ -173,3 +173,28 @@ def performance_profiles(
     ax.set_title("Performance profiles, all problems")
     ax.legend(fontsize=7, frameon=False)
     return _save(fig, folder, f"profiles-{preset}")
+
+
+def ablation_heat_maps(
+    grids: dict[str, np.ndarray],
+    rows: list[str],
+    columns: list[str],
+    problem: str,
+    folder: Path,
+) -> Path:
+    """One heat map per measure (``grids[measure]``: ``[rows, columns]``, NaN where not
+    measured), the value written in each cell: the temperature and decay ablation."""
+    fig, axes = plt.subplots(1, len(grids), figsize=(4.2 * len(grids), 3.6))
+    for ax, (measure, grid) in zip(np.atleast_1d(axes), grids.items(), strict=True):
+        image = ax.imshow(grid, cmap="viridis", aspect="auto")
+        for (i, j), value in np.ndenumerate(grid):
+            if np.isfinite(value):
+                ax.text(j, i, f"{value:.2f}", ha="center", va="center", fontsize=7, color="w")
+        ax.set_xticks(range(len(columns)), columns, fontsize=7)
+        ax.set_yticks(range(len(rows)), rows, fontsize=7)
+        ax.set_xlabel("decay: steps until w = 0")
+        ax.set_title(measure, fontsize=9)
+        fig.colorbar(image, ax=ax, shrink=0.8)
+    fig.suptitle(f"{problem_label(problem)}: DT-guided PPO's temperature and decay", fontsize=10)
+    paths = _save(fig, folder, f"ablation-{problem}")
+    return next(p for p in paths if p.suffix == ".png")
