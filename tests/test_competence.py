@@ -74,6 +74,8 @@ def test_welchs_t_degenerate_cases_and_the_ring():
     assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(1))) == 0.0  # fewer than two
     flat, low = jnp.full(WINDOW, 2.0), jnp.full(WINDOW, 1.0)
     assert float(welch_t(flat, jnp.int32(3), flat, jnp.int32(3))) == 0.0  # no spread, no gap
+    capped = jnp.full(WINDOW, -0.9999937)  # an 8x8 maze's capped episode, in float32
+    assert float(welch_t(capped, jnp.int32(8), capped, jnp.int32(2))) == 0.0
     assert float(welch_t(low, jnp.int32(3), flat, jnp.int32(3))) == -np.inf
     assert float(competence.cut(jnp.float32(1.0), jnp.float32(-np.inf))) == 0.0
     # A count beyond the window uses the whole ring; below it, the first entries only.
