@@ -304,36 +304,17 @@ BEYOND_EPISODES: dict[tuple[str, int | None], int] = {
     ("breakout", None): 100,
 }
 BEYOND_METHODS = ("dt", "ppo", "dt-ppo")
+#: The other ways to inject the utility, beside DT-guided PPO (``docs/methods.md``).
+ALTERNATIVES = ("pbrs-ppo", "hurl-ppo", "jsrl-ppo", "kl-ppo", "mask-ppo", "bc-dt-ppo")
 #: The ``injection`` study's methods: the references and every way to inject the utility
 #: (``docs/injection-study.md``); each runs where its ``check`` accepts the problem.
-INJECTION_METHODS = (
-    "dt",
-    "ppo",
-    "dt-ppo",
-    "pbrs-ppo",
-    "hurl-ppo",
-    "jsrl-ppo",
-    "kl-ppo",
-    "mask-ppo",
-    "bc-dt-ppo",
-)
+INJECTION_METHODS = ("dt", "ppo", "dt-ppo", *ALTERNATIVES)
 #: The ``dqn`` study's methods: the DT agent, DQN and DT-guided DQN with each fusion
 #: (``docs/dqn.md``), on the paper's problems.
 DQN_METHODS = ("dt", "dqn", "dt-dqn", "dt-dqn-boltzmann")
 #: The ``robustness`` study's methods: DT-guided PPO with the fixed and the adaptive
 #: schedule, the other ways to inject the utility, and the references (``docs/robustness.md``).
-ROBUSTNESS_METHODS = (
-    "dt",
-    "ppo",
-    "dt-ppo",
-    "dt-ppo-adaptive",
-    "pbrs-ppo",
-    "hurl-ppo",
-    "jsrl-ppo",
-    "kl-ppo",
-    "mask-ppo",
-    "bc-dt-ppo",
-)
+ROBUSTNESS_METHODS = ("dt", "ppo", "dt-ppo", "dt-ppo-adaptive", *ALTERNATIVES)
 #: Its corruptions, each at two levels: ``inverted`` at 1 (the sign wrong) and 0.75 (the sign
 #: wrong at half the strength; 0.5 would be a flat utility, which PBRS and HuRL cannot read as
 #: a value); ``wrong-goal`` where the problem has a goal to move.
