@@ -5,7 +5,9 @@ folders)."""
 
 from __future__ import annotations
 
+import os
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -49,6 +51,17 @@ def corridor_maze() -> MazeParams:
     return MazeParams(jnp.asarray(openings), jnp.int32(3))
 
 
+def _shared_cache(tmp_path_factory) -> Path:
+    """One cache folder for the whole session: under pytest-xdist, its workers' common
+    temporary folder, so that a program compiled (or an expert trained) by one worker is
+    loaded by the other."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return tmp_path_factory.mktemp("dtguided-cache")
+    folder = tmp_path_factory.getbasetemp().parent / "dtguided-cache"
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _private_folders(tmp_path_factory):
     """``DTGUIDED_CACHE`` and ``SB3_LOGDIR`` (SB3 makes a folder in the system's temporary
@@ -56,7 +69,7 @@ def _private_folders(tmp_path_factory):
     inherit them. The session keeps compiled programs there, as the command does, so that
     the tests' subprocesses (workers, the command) load what the suite compiled before."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("DTGUIDED_CACHE", str(tmp_path_factory.mktemp("dtguided-cache")))
+        patch.setenv("DTGUIDED_CACHE", str(_shared_cache(tmp_path_factory)))
         patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3-logs")))
         patch.delenv(JAX_CACHE_VARIABLE, raising=False)
         with compilation_cache():

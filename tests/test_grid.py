@@ -16,7 +16,12 @@ import pytest
 from rliable import library as rly
 from rliable import metrics
 
-from dtguided.analysis.statistics import bootstrap_mean
+from dtguided.analysis.statistics import (
+    bootstrap_mean,
+    interquartile_mean,
+    probability_of_improvement,
+    score_profile,
+)
 from dtguided.experiments.grid import (
     BEYOND_EPISODES,
     BEYOND_METHODS,
@@ -280,6 +285,36 @@ def test_statistics_match_rliable_on_fixed_data():
     iqm = metrics.aggregate_iqm(scores)
     middle = np.sort(scores[:, 0])[10:30].mean()
     assert iqm == pytest.approx(middle)
+
+
+def test_probability_of_improvement_is_rliables():
+    """Against rliable's own (a SciPy Mann-Whitney U per task), on scores with ties, unequal run
+    counts and a task where both methods score alike: the same float, bit for bit."""
+    rng = np.random.default_rng(1)
+    x = rng.integers(0, 6, size=(30, 3)) / 5.0
+    y = rng.integers(0, 6, size=(20, 3)) / 5.0
+    alike = y.copy()
+    alike[:, 2] = x[:20, 2]  # one task where both score alike, run for run
+    for a, b in ((x, y), (y, x), (x[:20], alike)):
+        assert probability_of_improvement(a, b) == metrics.probability_of_improvement(a, b)
+    same = rng.normal(size=(10, 2))
+    assert probability_of_improvement(same, same) == 0.5
+
+
+def test_interquartile_mean_is_rliables():
+    rng = np.random.default_rng(2)
+    for shape in ((40, 1), (37, 3), (5, 6)):
+        scores = rng.normal(size=shape)
+        assert interquartile_mean(scores) == metrics.aggregate_iqm(scores)
+    assert interquartile_mean(np.arange(8.0)) == 3.5  # the middle four: 2, 3, 4, 5
+
+
+def test_score_profile_is_rliables():
+    scores = np.random.default_rng(3).integers(0, 5, size=(30, 4)) / 4.0
+    taus = np.linspace(0.0, 1.0, 41)  # scores on the taus too: "above" is strict
+    expected = rly.score_distributions(scores, taus)
+    np.testing.assert_array_equal(score_profile(scores, taus), expected)
+    assert score_profile(np.array([[0.0, 0.5], [1.0, 1.0]]), np.array([0.5]))[0] == 0.5
 
 
 @pytest.mark.slow

@@ -142,9 +142,16 @@ def test_grid_on_a_cluster_address_gives_the_local_numbers(local_numbers, tmp_pa
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init("local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    """A local Ray instance whose session files go to a folder of its own, removed after
+    (Ray's default, /tmp/ray, would keep a session folder per run)."""
+    folder = tempfile.mkdtemp(prefix="ray-")  # short: Ray's socket paths must stay < 108
+    default = Path(tempfile.gettempdir(), "ray")
+    before = set(default.glob("session_*"))
+    ray.init("local", num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=folder)
     yield
     ray.shutdown()
+    shutil.rmtree(folder, ignore_errors=True)
+    assert set(default.glob("session_*")) == before, "Ray wrote a session to /tmp/ray"
 
 
 def test_ray_gives_the_local_numbers(local_ray, local_numbers, tmp_path):

@@ -53,7 +53,10 @@ from dtguided.analysis.statistics import (
     Estimate,
     bootstrap_dip,
     bootstrap_mean,
+    interquartile_mean,
     paired_relative_gain,
+    probability_of_improvement,
+    score_profile,
     window_means,
 )
 from dtguided.experiments.store import Store
@@ -65,7 +68,7 @@ WINDOW = 10  # episodes averaged around each of the paper's read-off points
 #: denominator can come near 0 in the bootstrap and the interval means nothing.
 GAIN_FLOOR = 0.05
 DIP_WINDOW = 10  # episodes in the moving mean of the withdrawal dip
-RLIABLE_REPS = 1000  # probability of improvement costs a Mann-Whitney U test per resample
+RLIABLE_REPS = 1000
 
 
 @dataclass
@@ -441,7 +444,7 @@ def _scores(cells: list[Cell]) -> dict[str, np.ndarray]:
 
 def _iqm_and_gap(scores: np.ndarray) -> np.ndarray:
     """rliable's IQM and optimality gap (the mean shortfall below a normalised score of 1)."""
-    return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_optimality_gap(scores)])
+    return np.array([interquartile_mean(scores), metrics.aggregate_optimality_gap(scores)])
 
 
 def _rliable_tables(cells: list[Cell], label: str) -> list[Table]:
@@ -460,7 +463,7 @@ def _rliable_tables(cells: list[Cell], label: str) -> list[Table]:
     if treatment not in scores or len(scores) < 2:
         return tables
     pairs = {m: (scores[treatment], scores[m]) for m in scores if m != treatment}
-    point, interval = _estimates(pairs, metrics.probability_of_improvement)
+    point, interval = _estimates(pairs, probability_of_improvement)
     rows = [[method_label(m), _interval(point[m], interval[m])] for m in pairs]
     header = [f"{label}: P({method_label(treatment)} > X)", "probability [95% CI]"]
     return [*tables, Table(header, rows)]
@@ -477,7 +480,9 @@ def _profile_figure(cells: list[Cell], folder: Path, preset: str) -> list[Path]:
     if len(scores) < 2:
         return []
     with _seeded_bootstrap():
-        profiles, bands = rly.create_performance_profile(scores, PROFILE_TAUS, reps=RLIABLE_REPS)
+        profiles, bands = rly.create_performance_profile(
+            scores, PROFILE_TAUS, custom_profile_func=score_profile, reps=RLIABLE_REPS
+        )
     paths = figures.performance_profiles(profiles, bands, PROFILE_TAUS, folder, preset)
     return [p for p in paths if p.suffix == ".png"]
 

@@ -107,6 +107,38 @@ def paired_gain_share(
     return Estimate(float(share(*runs)), float(low), float(high))
 
 
+def interquartile_mean(scores: np.ndarray) -> float:
+    """The mean of the middle half of all scores (rliable's IQM: SciPy's ``trim_mean`` at 25%
+    over every run and task), computed as SciPy does, partition then mean, for the same float
+    without SciPy's per-call checks, once per bootstrap resample."""
+    flat = np.ravel(scores)
+    low = int(0.25 * flat.size)
+    high = flat.size - low
+    return float(np.mean(np.partition(flat, (low, high - 1))[low:high]))
+
+
+def score_profile(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """The share of scores above each tau (rliable's run-score distribution, its performance
+    profile), for every tau at once."""
+    return np.mean(np.asarray(scores)[..., None] > np.asarray(taus), axis=(0, 1))
+
+
+def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """P(X > Y) averaged over tasks, ties counted half: rliable's metric of the same name
+    (scores ``[runs, tasks]``), the Mann-Whitney U of each task over its run pairs, counted
+    directly. The same numbers as rliable's, without a SciPy test per bootstrap resample (the
+    report's aggregates took a minute for nine cells)."""
+    per_task = []
+    for x, y in zip(scores_x.T, scores_y.T, strict=True):
+        if np.array_equal(x, y):
+            per_task.append(0.5)
+            continue
+        pairs = x[:, None] - y[None, :]
+        wins = np.count_nonzero(pairs > 0) + 0.5 * np.count_nonzero(pairs == 0)
+        per_task.append(wins / (x.size * y.size))
+    return float(np.mean(per_task))
+
+
 def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
     """The trailing ``window``-point mean along the last axis (shorter windows at the start)."""
     window = max(1, min(window, values.shape[-1]))

@@ -66,7 +66,7 @@ def _load(path: Path, template: Params) -> Params:
 
 def _save(path: Path, params: Params) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_suffix(".tmp.npz")
+    temporary = path.with_suffix(f".{os.getpid()}.tmp.npz")  # workers may train it at once
     np.savez(temporary, **{f"a{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(params))})
     os.replace(temporary, path)
 
