@@ -103,8 +103,7 @@ BEFORE_THE_WITHDRAWAL_STUDY = {
 
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["paper", "original-code"])
-def test_grid_records_are_bitwise_the_reference(tmp_path, monkeypatch, preset):
-    monkeypatch.setenv("DTGUIDED_CACHE", str(tmp_path / "cache"))
+def test_grid_records_are_bitwise_the_reference(tmp_path, preset):
     reference = _reference(preset)
     ours = _grid(tmp_path, preset)
     assert len(ours) == 15 * 3 * 30
