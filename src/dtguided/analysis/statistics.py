@@ -126,8 +126,7 @@ def score_profile(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
 def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
     """P(X > Y) averaged over tasks, ties counted half: rliable's metric of the same name
     (scores ``[runs, tasks]``), the Mann-Whitney U of each task over its run pairs, counted
-    directly. The same numbers as rliable's, without a SciPy test per bootstrap resample (the
-    report's aggregates took a minute for nine cells)."""
+    directly: the same numbers as rliable's, without a SciPy test per bootstrap resample."""
     per_task = []
     for x, y in zip(scores_x.T, scores_y.T, strict=True):
         if np.array_equal(x, y):
