@@ -85,7 +85,7 @@ class DTGuidedPPO(Method):
     ) -> Decision:
         del episode_step
         weight = self.schedule.weight(env_steps, minibatches)
-        if self.schedule.adapts and adaptation != ():  # () : a saved agent, acting apart
+        if isinstance(adaptation, competence.Competence):  # not (): a run, not a saved agent
             weight = competence.weight(adaptation, weight)  # capped, 0 on a probe episode
         log_prior = self.prior.log_prob(utilities)
         if self.schedule.per_state:  # w(s) = w * decisiveness(s), kept with the prior term
