@@ -209,10 +209,12 @@ def test_wrong_goal_aims_every_maze_utility_at_a_cell_the_level_away(shortest_pa
 
 
 @pytest.mark.slow
-def test_wrong_goal_trains_on_a_maze_and_is_refused_where_there_is_no_goal(capsys):
+def test_wrong_goal_trains_on_a_maze_and_doorkey_and_is_refused_where_there_is_no_goal(capsys):
     argv = ["train", "--agent", "dt", "--utility-corruption", "wrong-goal", "--seeds", "2"]
     assert cli.main([*argv, "--env", "maze", "--maze-size", "3", "--episodes", "3"]) == 0
     assert "first 3 episodes:" in capsys.readouterr().out
+    assert cli.main([*argv, "--env", "doorkey", "--episodes", "2"]) == 0
+    assert "first 2 episodes:" in capsys.readouterr().out
     with pytest.raises(SystemExit) as exit_info:
         cli.main([*argv, "--env", "cartpole", "--episodes", "3"])
     assert exit_info.value.code == 2

@@ -227,6 +227,54 @@ def test_the_utility_is_exact_in_every_reachable_state(size):
     assert checked >= 6 * 64  # 5x5: 64 reachable states in each of its 6 layouts
 
 
+@pytest.mark.parametrize("level", [0.5, 1.0])
+def test_the_wrong_goal_plan_is_exact_in_every_reachable_state(level):
+    """5x5: the plan aimed at the cell ``round(level * 2)`` up the goal's column is the exact
+    cost to go to that cell, by value iteration over every state reachable from any start of
+    every layout, the true goal passed over like any cell; level 0 is the true utility."""
+    env = DoorKey(5)
+    name = f"doorkey-subgoals/wrong-goal@{level}"
+    aimed = get_problem("doorkey").utility_named(name)
+    utility = jax.jit(lambda obs: aimed((), obs, ()))
+    target = (3, 3 - round(level * 2))
+    step = jax.jit(lambda s, a: env.step(None, s, a, ()))
+    checked = 0
+    for layout in _layouts(5):
+        split, _, key = layout
+        starts = [
+            (x, y, d, False, LOCKED) for x in range(1, split) for y in (1, 2, 3) for d in range(4)
+        ]
+        nexts, queue = {}, deque(n for n in starts if n[:2] != key)
+        while queue:
+            node = queue.popleft()
+            if node in nexts:
+                continue
+            s = [step(_at(node, layout), jnp.int32(a)).state for a in range(env.num_actions)]
+            nexts[node] = [
+                (*(int(v) for v in t.pos), int(t.direction), bool(t.carrying), int(t.door))
+                for t in s
+            ]
+            queue.extend(m for m in nexts[node] if m not in nexts)
+        cost = {n: 0 if n[:2] == target else np.inf for n in nexts}
+        for _ in range(len(nexts)):
+            new = {
+                n: 0 if n[:2] == target else min(1 + cost[m] for m in ms) for n, ms in nexts.items()
+            }
+            if new == cost:
+                break
+            cost = new
+        for node, ms in nexts.items():
+            obs = env.observe(_at(node, layout))
+            np.testing.assert_array_equal(
+                utility(obs), [-(1 + cost[m]) for m in ms], str((layout, node))
+            )
+            checked += 1
+    assert checked > 6 * 64
+    same = get_problem("doorkey").utility_named("doorkey-subgoals/wrong-goal@0")
+    obs, _ = env.reset(jax.random.key(1), ())
+    np.testing.assert_array_equal(same((), obs, ()), doorkey_utility((), obs, ()))
+
+
 #: The DT agent's least margin over a uniform random policy (16 runs x 10 episodes; measured
 #: 2026-12-14: 0.95 against 0.12 on 5x5, 0.97 against 0.09 on 8x8, 0.98 against 0.03 on 16x16).
 MARGIN = 0.6

@@ -105,6 +105,48 @@ def test_the_utilities_by_hand():
     np.testing.assert_array_equal(_utility("breakout", board.ravel()), [-4, -3, -5])
 
 
+def _moves_by_relaxation(open_cells: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """Moves from ``start`` to every open cell by Bellman-Ford on the grid (inf: unreachable)."""
+    moves = np.full(open_cells.shape, np.inf)
+    moves[start] = 0
+    for _ in range(open_cells.size):
+        padded = np.pad(moves, 1, constant_values=np.inf)
+        around = np.min(
+            [padded[:-2, 1:-1], padded[2:, 1:-1], padded[1:-1, :-2], padded[1:-1, 2:]], 0
+        )
+        moves = np.where(open_cells, np.minimum(moves, around + 1), np.inf)
+    return moves
+
+
+def test_four_rooms_wrong_goal_is_a_cell_the_level_away_drawn_per_run():
+    """The wrong goals against a Bellman-Ford of the map (the independent reference); the
+    utility aimed at one, by hand; level 0 is the true utility; the same seed, the same goal."""
+    from gymnax.environments.misc.rooms import four_rooms_map, string_to_bool_map
+
+    moves = _moves_by_relaxation(np.asarray(string_to_bool_map(four_rooms_map)), (8, 9))
+    farthest = moves[np.isfinite(moves)].max()
+    fourrooms = get_problem("fourrooms")
+    for level in (0.5, 1.0):
+        utility = fourrooms.utility_named(f"fourrooms-toward-the-goal/wrong-goal@{level}")
+        goals = {tuple(int(v) for v in utility.run_belief(None, seed)) for seed in range(64)}
+        expected = {tuple(cell) for cell in np.argwhere(moves == round(level * farthest))}
+        assert goals == expected, level  # every candidate drawn by some seed, no other cell
+        first = utility.run_belief(None, 3)
+        np.testing.assert_array_equal(first, utility.run_belief(None, 3))
+    far = fourrooms.utility_named("fourrooms-toward-the-goal/wrong-goal@1")
+    # Aimed at (1, 1) from (1, 3), the true goal (8, 9) in the observation: up bumps (2 + 0.5),
+    # right and down lead 3 away, left 1.
+    obs = jnp.array([1.0, 3.0, 8.0, 9.0])
+    np.testing.assert_array_equal(far(jnp.array([1, 1]), obs, None), [-2.5, -3, -3, -1])
+    true = fourrooms.utilities()["fourrooms-toward-the-goal"]
+    same = fourrooms.utility_named("fourrooms-toward-the-goal/wrong-goal@0")
+    for cell in ([1, 1], [3, 4], [10, 10]):
+        obs = jnp.array([*cell, 8, 9], dtype=jnp.float32)
+        np.testing.assert_array_equal(
+            same(same.run_belief(None, 0), obs, None), true((), obs, None)
+        )
+
+
 #: The DT agent's least margin over a uniform random policy (16 runs x 10 episodes; measured
 #: 2026-12-14: acrobot -111 against -500, mountain car -151 against -200, catch 0.65 against
 #: -0.59, four rooms 0.98 against 0.45, breakout 1.30 against 0.46).

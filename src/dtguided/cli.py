@@ -190,8 +190,8 @@ def _add_guidance_options(train) -> None:
         choices=CORRUPTIONS,
         help="make the utility wrong on purpose: inverted ((1 - 2P) U), shuffled (actions "
         "permuted in a share P of states), noisy (Gaussian noise of P times U's spread per "
-        "state), wrong-goal (mazes: aimed at a cell P of the way from the exit to the "
-        "farthest one); fixed per state and seed (docs/robustness.md)",
+        "state), wrong-goal (mazes, four rooms, DoorKey: aimed at a cell P of the "
+        "way from the goal to the farthest one); fixed per state and seed (docs/robustness.md)",
     )
     train.add_argument(
         "--corruption-level",

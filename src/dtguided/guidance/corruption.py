@@ -11,10 +11,10 @@ corrupted utility is a fixed (wrong) heuristic, the same for the same seed:
 - ``noisy`` at level P: ``U`` plus Gaussian noise of P times U's spread in that state (max -
   min over the actions), drawn once per state: a state where the utility has no preference
   stays flat.
-- ``wrong-goal`` at level P (problems whose utility aims at a goal: the mazes): the same
-  utility aimed at a wrong goal, drawn per run P of the way from the exit to the farthest cell
-  (``problems.maze.wrong_goal``); the problem builds it (``Problem.wrong_goal``), since only
-  it knows where its goal is.
+- ``wrong-goal`` at level P (problems whose utility aims at a goal: the mazes, four rooms,
+  DoorKey): the same utility aimed at a wrong goal P of the way from the true goal to the
+  farthest cell (drawn per run where several cells are that far); the problem builds it
+  (``Problem.wrong_goal``), since only it knows where its goal is.
 
 "Per state" means per observation: the draws are keyed by the observation's bits and the
 run's seed. The belief of the wrapped utility (learned walls, say) is kept and revised as it
@@ -122,6 +122,14 @@ def level_text(level: float) -> str:
     """The level as a name shows it: exact (the shortest text that reads back as it), "1" for 1."""
     text = repr(float(level))
     return text[:-2] if text.endswith(".0") else text
+
+
+def wrong_goal_name(name: str, level: float) -> str:
+    """The name of utility ``name`` aimed at a wrong goal at ``level``, which must be in [0, 1]
+    (each problem with a goal builds the utility itself: ``Problem.wrong_goal``)."""
+    if not 0 <= level <= 1:
+        raise ValueError(f"wrong-goal level must be in [0, 1], got {level}")
+    return f"{name}/wrong-goal@{level_text(level)}"
 
 
 def parse(text: str) -> Corruption:

@@ -38,8 +38,9 @@ from dtguided.envs.doorkey import (
     DoorKeyState,
 )
 from dtguided.envs.pictures import doorkey_picture
+from dtguided.guidance.corruption import wrong_goal_name
 from dtguided.guidance.knowledge import Knowledge
-from dtguided.guidance.utilities import stateless
+from dtguided.guidance.utilities import Utility, stateless
 from dtguided.problems.problem import Problem, Variants, register_problem
 
 
@@ -71,13 +72,18 @@ RIGHT = 0
 
 def _plan(obs: jax.Array, env_params) -> jax.Array:
     del env_params
+    return _plan_to(obs, obs[GOAL].astype(jnp.int32))
+
+
+def _plan_to(obs: jax.Array, goal: jax.Array) -> jax.Array:
+    """The plan's utility with its last leg to ``goal``, a cell of the right room."""
     cell = obs.astype(jnp.int32)
-    pos, key, door, goal = cell[POS], cell[KEY], cell[DOOR], cell[GOAL]
+    pos, key, door = cell[POS], cell[KEY], cell[DOOR]
     direction = jnp.argmax(obs[DIRECTION]).astype(jnp.int32)
     key_on_grid = obs[CARRYING] < 0.5
     door_state = jnp.argmax(obs[DOOR_STATE])
     door_shut = door_state != OPEN
-    side = goal[0] + 2
+    side = cell[GOAL][0] + 2
 
     def wall(at: jax.Array) -> jax.Array:
         border = jnp.any((at == 0) | (at == side - 1), axis=-1)
@@ -123,6 +129,24 @@ def _plan(obs: jax.Array, env_params) -> jax.Array:
 doorkey_utility = stateless(_plan, "doorkey-subgoals")
 
 
+def wrong_goal(goal: jax.Array, level: float) -> jax.Array:
+    """The cell ``round(level * D)`` moves up the goal's column from the goal, ``D`` the moves
+    to its top (level 0: the goal itself; 1: the top right corner). The wall column is left of
+    that column in every layout, so the cell is in the right room and the plan stays exact."""
+    return goal - jnp.array([0, jnp.round(level * (goal[1] - 1))], dtype=goal.dtype)
+
+
+def wrong_goal_utility(level: float) -> Utility:
+    """:data:`doorkey_utility` with its last leg to :func:`wrong_goal`: key, door, doorway, then
+    a cell above the goal, where it stays (the designer believes the goal is there)."""
+
+    def plan(obs: jax.Array, env_params) -> jax.Array:
+        del env_params
+        return _plan_to(obs, wrong_goal(obs[GOAL].astype(jnp.int32), level))
+
+    return stateless(plan, wrong_goal_name(doorkey_utility.name, level))
+
+
 class DoorKeyProblem(Problem):
     name = "doorkey"
     label = "DoorKey"
@@ -149,6 +173,11 @@ class DoorKeyProblem(Problem):
     def knowledge(self, preset: str) -> Knowledge:
         del preset  # the authors had no such problem: both presets use the same utility
         return Knowledge(doorkey_utility)
+
+    def wrong_goal(self, name: str, level: float) -> Utility:
+        if name != doorkey_utility.name:
+            raise ValueError(f"utility {name!r} of DoorKey has no goal to move")
+        return wrong_goal_utility(level)
 
     def draw(self, env: DoorKey, env_params, states: DoorKeyState) -> list[np.ndarray]:
         """The grid, the goal, the key while it lies there, the door and the agent."""

@@ -15,7 +15,7 @@ from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import check_preset
 from dtguided.envs.maze import MAX_MAZE_SIZE, MOVES, Maze, MazeParams, MazeState
 from dtguided.envs.pictures import maze_picture
-from dtguided.guidance.corruption import CORRUPTION_STREAM, level_text
+from dtguided.guidance.corruption import CORRUPTION_STREAM, wrong_goal_name
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
@@ -105,18 +105,12 @@ def _table_utility(name: str, table, wrong_goal: float | None, **facts) -> Utili
         return table(params, _aim(params, key, wrong_goal))
 
     return Utility(
-        _wrong_goal_name(name, wrong_goal), _look_up, _keep_params, per_run=per_run, **facts
+        wrong_goal_name(name, wrong_goal), _look_up, _keep_params, per_run=per_run, **facts
     )
 
 
 def _keep_params(params: MazeParams) -> MazeParams:
     return params
-
-
-def _wrong_goal_name(name: str, level: float) -> str:
-    if not 0 <= level <= 1:
-        raise ValueError(f"wrong-goal level must be in [0, 1], got {level}")
-    return f"{name}/wrong-goal@{level_text(level)}"
 
 
 def maze_utility(
@@ -171,7 +165,7 @@ def maze_utility(
         return walls, _aim(params, key, wrong_goal)
 
     return Utility(
-        _wrong_goal_name(name, wrong_goal),
+        wrong_goal_name(name, wrong_goal),
         aimed,
         lambda params: (init(params), params),
         update,
