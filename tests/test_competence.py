@@ -27,13 +27,13 @@ def _episode(state, episode_return, steps=1):
 
 
 def test_the_cap_is_cut_by_welchs_t_after_each_probe():
-    knobs = (PROBE_EVERY, competence.PROBE_EVERY_UNPROVEN, competence.PROVEN, WINDOW)
-    assert (*knobs, competence.THRESHOLD, competence.RATE) == (25, 4, 1.0, 8, 0.0, 1.0)
+    knobs = (PROBE_EVERY, competence.PROBE_EVERY_UNPROVEN, competence.BUDGET, competence.PROVEN)
+    assert (*knobs, WINDOW, competence.THRESHOLD, competence.RATE) == (50, 4, 3, 0.5, 8, 0.0, 1.0)
     state = start()
     assert probing(state)  # episode 0: the first probe, acted at w = 0
     assert float(competence.weight(state, jnp.float32(0.7))) == 0.0
     state = _episode(state, 20.0)
-    assert float(state.cap) == 1.0 and not bool(state.proven)  # one probe: no comparison
+    assert (float(state.cap), float(state.t)) == (1.0, 0.0)  # one probe: no comparison yet
     for episode_return in (9.0, 10.0, 8.0):  # episodes 1..3: guided (one probe in 4 unproven)
         assert not probing(state)
         np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.7)
@@ -49,23 +49,46 @@ def test_the_cap_is_cut_by_welchs_t_after_each_probe():
     assert float(state.cap) == pytest.approx(0.0854871, abs=1e-6)
     np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.0854871, rtol=1e-5)
     np.testing.assert_allclose(competence.weight(state, jnp.float32(0.05)), 0.05)
-    assert (int(state.guided_count), int(state.probe_count), bool(state.proven)) == (3, 2, False)
+    assert (int(state.guided_count), int(state.probe_count)) == (3, 2)
+    assert float(state.t) == pytest.approx(-2.4593903, abs=1e-5)
     kinds = []
     for _ in range(8):
         kinds.append(bool(probing(state)))
         state = _episode(state, 5.0 if kinds[-1] else 9.0)
-    assert kinds == [False, False, False, True] * 2  # still one in 4: not proven
+    # Cut and not proven: still one in 4 (the budget is for a utility never found short).
+    assert kinds == [False, False, False, True] * 2
 
 
-def test_a_proven_utility_is_probed_one_episode_in_25():
+def test_a_utility_found_ahead_spends_its_budget_then_one_episode_in_50():
     state = start()
     kinds = []
-    for _ in range(60):  # guided 50 (and a little spread), probes 20: t far above 1
+    for _ in range(60):  # probes 10, 12, 11; guided 11.2: t = 0.2, then 0.35 (not proven)
+        kinds.append(bool(probing(state)))
+        probe_return = (10.0, 12.0, 11.0, 11.0)[min(int(state.probe_count), 3)]
+        state = _episode(state, probe_return if kinds[-1] else 11.2)
+    assert float(state.cap) == 1.0 and 0.0 < float(state.t) < competence.PROVEN
+    assert [episode for episode, probe in enumerate(kinds) if probe] == [0, 4, 8, 58]
+
+
+def test_probes_that_tell_nothing_spend_no_budget():
+    state = start()
+    kinds = []
+    for _ in range(30):  # every episode of both kinds hits a maze's step cap: t = 0
+        kinds.append(bool(probing(state)))
+        state = _episode(state, -1.0)
+    assert (float(state.cap), float(state.t)) == (1.0, 0.0)
+    assert [episode for episode, probe in enumerate(kinds) if probe] == list(range(0, 30, 4))
+
+
+def test_a_proven_utility_is_probed_one_episode_in_50():
+    state = start()
+    kinds = []
+    for _ in range(110):  # guided 50 (and a little spread), probes 20: t far above 0.5
         kinds.append(bool(probing(state)))
         state = _episode(state, 20.0 if kinds[-1] else 50.0 + len(kinds) % 3)
     probes = [episode for episode, probe in enumerate(kinds) if probe]
-    assert probes == [0, 4, 29, 54]  # proven after the second probe: 24 guided between
-    assert bool(state.proven) and float(state.cap) == 1.0
+    assert probes == [0, 4, 54, 104]  # proven after the second probe: 49 guided between
+    assert float(state.t) >= competence.PROVEN and float(state.cap) == 1.0
 
 
 def test_welchs_t_degenerate_cases_and_the_ring():
@@ -93,7 +116,7 @@ def test_the_cap_never_rises_and_holds_while_guided_episodes_do_better():
     cut_once = state._replace(cap=jnp.float32(0.3))
     for _ in range(PROBE_EVERY):
         cut_once = _episode(cut_once, 5.0 if probing(cut_once) else 80.0)
-    assert float(cut_once.cap) == pytest.approx(0.3)  # episodes 0, 4, 29, 54, 79: 5 probes
+    assert float(cut_once.cap) == pytest.approx(0.3)  # episodes 0, 4, 54, 104, 154: 5 probes
 
 
 def test_adaptive_names_competence_and_is_refused_where_it_cannot_apply():
@@ -110,10 +133,10 @@ def test_adaptive_names_competence_and_is_refused_where_it_cannot_apply():
 @pytest.mark.slow
 def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
     """Cart pole, 8 seeds, 120 episodes. The true utility keeps the linear schedule's w on
-    every guided episode of every seed, with few probes in the first 50 episodes (measured: 3
-    in seven seeds, 6 in one); the inverted one (cart pole's utility times -1) has its w cut
-    below half the schedule's by episode 100 in at least 7 of 8 seeds (measured: below 0.1 of
-    it in all 8)."""
+    every guided episode of every seed, with few probes in the first 50 episodes (measured: 2
+    in every seed, episodes 0 and 4, after which the utility has proven itself); the inverted
+    one (cart pole's utility times -1) has its w cut below half the schedule's by episode 100 in
+    at least 7 of 8 seeds (measured: in all 8, at most 0.26 of it, 6 of 8 below 0.03)."""
     from dtguided.algos import configure, train
     from dtguided.problems import get_problem
 

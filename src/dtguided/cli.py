@@ -213,8 +213,8 @@ def _add_guidance_options(train) -> None:
         help="guidance weight schedule (preset: linear; original-code: per-call); "
         "confidence: linear, times per state the utility's decisiveness 1 - H(p_DT)/log|A|; "
         "competence: linear, capped where guided episodes do worse than probe episodes at "
-        "w = 0 (one in 20); adaptive: the default adaptive rule, competence (dt-ppo; "
-        "docs/robustness.md)",
+        "w = 0 (one episode in 4 until the utility proves itself, then one in 50); "
+        "adaptive: the default adaptive rule, competence (dt-ppo; docs/robustness.md)",
     )
     train.add_argument(
         "--decay-steps",

@@ -3,11 +3,15 @@
 Some episodes of a run are *probes*, acted by the network alone (w = 0); the others are guided
 at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. The first episode is a probe, then
 one in :data:`PROBE_EVERY_UNPROVEN` until the utility has *proven* itself (the last comparison's
-t at least :data:`PROVEN`), one in :data:`PROBE_EVERY` while it has: probing is what the rule
-costs a good utility, so it probes often only while it does not know. At the end of each probe
-the returns of the last :data:`WINDOW` guided episodes are compared with those of the last
-:data:`WINDOW` probes by Welch's t statistic; where the guided ones are worse by more than
-:data:`THRESHOLD` standard errors the cap is cut,
+t at least :data:`PROVEN`) or :data:`BUDGET` probes have found it ahead (the last t above 0,
+the cap never cut), one in :data:`PROBE_EVERY` after: probing is what the rule costs a good
+utility (on a maze a probe early on is a random walk), so it probes often only while the
+utility may be doing harm. Probes that tell nothing (every return of both kinds equal, t = 0:
+a maze whose guided episodes and probes all hit the step cap) spend no budget.
+
+At the end of each probe the returns of the last :data:`WINDOW` guided episodes are compared
+with those of the last :data:`WINDOW` probes by Welch's t statistic; where the guided ones are
+worse by more than :data:`THRESHOLD` standard errors the cap is cut,
 
     cap <- cap * exp(-RATE * max(0, -t - THRESHOLD)),
 
@@ -32,12 +36,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-#: One episode in PROBE_EVERY is a probe while the utility has proven itself (4%)...
-PROBE_EVERY = 25
-#: ... and one in PROBE_EVERY_UNPROVEN before, or once it no longer has.
+#: One episode in PROBE_EVERY is a probe once the utility has proven itself or spent the budget...
+PROBE_EVERY = 50
+#: ... and one in PROBE_EVERY_UNPROVEN before.
 PROBE_EVERY_UNPROVEN = 4
+#: Probes at the unproven cadence at most (the first included) while the utility is ahead.
+BUDGET = 3
 #: The t statistic (guided minus probes) at which the utility has proven itself.
-PROVEN = 1.0
+PROVEN = 0.5
 #: Episodes of each kind the comparison looks back over (the most recent ones).
 WINDOW = 8
 #: Standard errors by which the guided returns must fall short before the cap is cut.
@@ -51,7 +57,7 @@ class Competence(NamedTuple):
 
     cap: jax.Array  # float32: the most w may be on a guided episode
     since_probe: jax.Array  # int32: guided episodes finished since the last probe
-    proven: jax.Array  # bool: the last comparison's t was at least PROVEN
+    t: jax.Array  # float32: the last comparison's Welch t (guided minus probes; 0 before)
     guided: jax.Array  # float32 [WINDOW]: returns of the last guided episodes (a ring)
     guided_count: jax.Array  # int32: guided episodes finished
     probes: jax.Array  # float32 [WINDOW]: returns of the last probes (a ring)
@@ -63,18 +69,24 @@ def start() -> Competence:
     zero = jnp.int32(0)
     empty = jnp.zeros(WINDOW, jnp.float32)
     due = jnp.int32(PROBE_EVERY)
-    return Competence(jnp.float32(1.0), due, jnp.bool_(False), empty, zero, empty, zero)
+    return Competence(jnp.float32(1.0), due, jnp.float32(0.0), empty, zero, empty, zero)
 
 
 def knobs() -> dict:
     """The rule's constants, for a stored run's configuration."""
-    names = ("PROBE_EVERY", "PROBE_EVERY_UNPROVEN", "PROVEN", "WINDOW", "THRESHOLD", "RATE")
+    names = (
+        *("PROBE_EVERY", "PROBE_EVERY_UNPROVEN", "BUDGET", "PROVEN"),
+        *("WINDOW", "THRESHOLD", "RATE"),
+    )
     return {name.lower(): globals()[name] for name in names}
 
 
 def probing(competence: Competence) -> jax.Array:
     """Whether the episode under way is a probe (acted with w = 0)."""
-    every = jnp.where(competence.proven, PROBE_EVERY, PROBE_EVERY_UNPROVEN)
+    ahead = (competence.t > 0.0) & (competence.cap >= 1.0)
+    spent = ahead & (competence.probe_count >= BUDGET)
+    sparse = (competence.t >= PROVEN) | spent
+    every = jnp.where(sparse, PROBE_EVERY, PROBE_EVERY_UNPROVEN)
     return competence.since_probe >= every - 1
 
 
@@ -128,6 +140,6 @@ def observe(competence: Competence, done: jax.Array, episode_return: jax.Array) 
     t = welch_t(guided, guided_count, probes, probe_count)
     compared = done & probe
     cap = jnp.where(compared, cut(competence.cap, t), competence.cap)
-    proven = jnp.where(compared, t >= PROVEN, competence.proven)
+    t = jnp.where(compared, t, competence.t)
     since = jnp.where(compared, 0, competence.since_probe + (done & ~probe).astype(jnp.int32))
-    return Competence(cap, since, proven, guided, guided_count, probes, probe_count)
+    return Competence(cap, since, t, guided, guided_count, probes, probe_count)
