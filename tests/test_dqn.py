@@ -20,6 +20,25 @@ def _linear_q(weights: np.ndarray) -> dict:
     return {"q": [{"w": jnp.asarray(weights, jnp.float32), "b": jnp.zeros(weights.shape[1])}]}
 
 
+def test_the_zoos_settings_on_cart_pole_and_the_compact_ones_elsewhere():
+    from dtguided.algos import configure
+    from dtguided.problems import get_problem
+
+    zoo = dqn.DQNConfig()
+    assert (zoo.hidden, zoo.gradient_steps, zoo.train_freq, zoo.learning_rate) == (
+        (256, 256),
+        128,
+        256,
+        2.3e-3,
+    )
+    assert dqn.DQNConfig(hidden=(64, 64), gradient_steps=64) == dqn.COMPACT
+    for method in ("dqn", "dt-dqn", "dt-dqn-boltzmann"):
+        assert configure(method, get_problem("cartpole")).dqn == zoo
+        assert configure(method, get_problem("maze")).dqn == dqn.COMPACT
+        assert configure(method, get_problem("doorkey")).dqn == dqn.COMPACT
+    assert configure("dt-dqn", get_problem("cartpole+inverted@1")).dqn == zoo
+
+
 def test_td_target_and_huber_loss_by_hand():
     target = _linear_q(np.array([[1.0, 2.0], [0.0, -1.0]]))
     batch = dqn.Replay(
@@ -137,8 +156,8 @@ def test_dt_dqn_explores_from_the_prior():
 def test_dt_dqn_starts_better_than_dqn(problem, variant, margin):
     """DT-guided DQN's first 50 episodes beat DQN's over 8 seeds by at least ``margin`` in
     mean return (cart pole: DQN about 22, DT-guided about 42; the 5x5 maze's returns are in
-    [-1, 1]: on gym-maze's mazes DQN 0.26, DT-guided 0.44; the margin was 0.2 on the harder
-    perfect mazes, where DQN starts lower)."""
+    [-1, 1]: on gym-maze's mazes with the compact settings DQN 0.33, DT-guided 0.48; the margin
+    was 0.2 on the harder perfect mazes, where DQN starts lower)."""
     seeds = range(8)
     first = {}
     for name in ("dqn", "dt-dqn"):

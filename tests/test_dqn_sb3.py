@@ -15,7 +15,7 @@ from stable_baselines3.common.monitor import Monitor
 
 import dtguided  # noqa: F401 (registers the ids)
 from dtguided.algos import train
-from dtguided.algos.dqn import DQNConfig
+from dtguided.algos.dqn import COMPACT, DQNConfig
 from dtguided.analysis.statistics import bootstrap_mean
 from dtguided.guidance import constant
 from dtguided.integrations.sb3 import DTGuidedDQN, EpisodeReturns, batched, sb3_dqn_arguments
@@ -25,10 +25,10 @@ pytestmark = pytest.mark.slow  # SB3 trains in PyTorch, step by step
 torch.set_num_threads(1)
 
 SEEDS, EPISODES, WINDOW = 8, 200, slice(100, 200)
-#: The zoo's settings with a 64x64 network and half its gradient steps, for both sides: SB3's
-#: time goes to its per-step Python, so this halves the check's cost; it still learns (about
-#: 22 to 80 over the 200 episodes on either side).
-COMPARED = DQNConfig(hidden=(64, 64), gradient_steps=64)
+#: The compact settings (the zoo's with a 64x64 network and half its gradient steps) for both
+#: sides: SB3's time goes to its per-step Python, so this halves the check's cost; it still
+#: learns (about 22 to 80 over the 200 episodes on either side).
+COMPARED = COMPACT
 
 
 def _sb3_returns(seed: int, config: DQNConfig) -> np.ndarray:

@@ -58,6 +58,12 @@ class DQNConfig:
             raise ValueError("exploration_final_eps must be in [0, 1]")
 
 
+#: The settings of a problem without tuned ones (every problem but cart pole): the zoo's with a
+#: 64x64 network and 64 gradient steps per rollout, a ninth of the compute, learning as well on
+#: the 5x5 and 8x8 mazes (docs/dqn.md).
+COMPACT = DQNConfig(hidden=(64, 64), gradient_steps=64)
+
+
 class Replay(NamedTuple):
     """A ring buffer of transitions ``[capacity, ...]``: ``position`` is the next slot written,
     ``size`` the slots filled (at most the capacity)."""

@@ -67,6 +67,7 @@ class Source(Protocol):
 
     name: str
     has_expert: bool
+    dqn_tuned: bool
     return_range: tuple[float, float]
 
     def knowledge(self, preset: str) -> Knowledge: ...

@@ -123,6 +123,7 @@ class CartPoleProblem(Problem):
     return_range = (0.0, 100.0)
     grid_methods = ("dt", "ppo", "se-ppo", "il-ppo", "dt-ppo")
     has_expert = True
+    dqn_tuned = True
 
     def env(self, variants: Sequence[int | None]) -> CartPole:
         del variants

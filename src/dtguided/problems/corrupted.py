@@ -39,6 +39,7 @@ class CorruptedProblem(Problem):
         self.variants = base.variants
         self.grid_methods = base.grid_methods
         self.has_expert = base.has_expert
+        self.dqn_tuned = base.dqn_tuned
         self.version = base.version
         self.knowledge("paper")  # refuses here a corruption the problem cannot take
 

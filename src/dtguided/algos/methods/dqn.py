@@ -1,6 +1,7 @@
 """DQN (Mnih et al. 2015) as Stable-Baselines3 runs it, with rl-baselines3-zoo's tuned
-CartPole-v1 settings by default (``algos/dqn.py`` has every detail): it acts epsilon-greedily
-on its Q-values and learns from a replay buffer kept in the jitted state of each run."""
+CartPole-v1 settings on cart pole and a compact variant of them elsewhere (``algos/dqn.py``
+has every detail): it acts epsilon-greedily on its Q-values and learns from a replay buffer
+kept in the jitted state of each run."""
 
 from __future__ import annotations
 
@@ -25,13 +26,14 @@ def epsilon_greedy_logits(q: jax.Array, eps: jax.Array, explore: jax.Array) -> j
 @register_method
 @dataclass(frozen=True)
 class DQN(Method):
-    """``dqn``: the zoo's tuned CartPole-v1 hyperparameters on every problem (docs/dqn.md)."""
+    """``dqn``: the zoo's tuned CartPole-v1 hyperparameters on cart pole, the compact ones
+    elsewhere (:func:`settings`, docs/dqn.md)."""
 
     name = "dqn"
     label = "DQN"
     colour = "tab:brown"
     hatch = "x"
-    summary = "DQN with a replay buffer and target network (rl-zoo's tuned CartPole-v1 DQN)"
+    summary = "DQN with a replay buffer and target network (rl-zoo's CartPole-v1 settings)"
     has_actor = False
 
     dqn: dqn.DQNConfig = field(default_factory=dqn.DQNConfig)
@@ -92,6 +94,10 @@ class DQN(Method):
 
     @classmethod
     def configure(cls, problem: Source, preset: str) -> DQN:
-        del problem
         check_preset(preset)
-        return cls()
+        return cls(dqn=settings(problem))
+
+
+def settings(problem: Source) -> dqn.DQNConfig:
+    """The zoo's tuned settings where it has them (cart pole), else :data:`dqn.COMPACT`."""
+    return dqn.DQNConfig() if problem.dqn_tuned else dqn.COMPACT

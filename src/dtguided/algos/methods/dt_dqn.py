@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from dtguided.algos import dqn
 from dtguided.algos.method import Source, register_method, require_utility
-from dtguided.algos.methods.dqn import DQN, epsilon_greedy_logits
+from dtguided.algos.methods.dqn import DQN, epsilon_greedy_logits, settings
 from dtguided.algos.presets import check_preset
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.priors import Prior
@@ -72,7 +72,7 @@ class DTGuidedDQN(DQN):
     def configure(cls, problem: Source, preset: str) -> DTGuidedDQN:
         check_preset(preset)
         knowledge = problem.knowledge(preset)
-        return cls(utility=knowledge.utility, prior=knowledge.fusion_prior)
+        return cls(dqn=settings(problem), utility=knowledge.utility, prior=knowledge.fusion_prior)
 
 
 @register_method
