@@ -37,7 +37,8 @@ def guide_steps(weight, horizon: int):
 @dataclass(frozen=True)
 class JSRLPPO(PPO):
     """``horizon``: the guide's steps per episode while ``w = 1`` (100: the paper's cart-pole
-    episode, longer than the DT agent's walk through any maze of the paper's)."""
+    episode; shorter than the DT agent's walk to the exit of most of gym-maze's mazes from the
+    5x5 on, so there the network takes over short of it: docs/injection-study.md)."""
 
     name = "jsrl-ppo"
     label = "JSRL PPO"
