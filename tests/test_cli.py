@@ -157,6 +157,8 @@ def test_constant_schedule_takes_its_weight(tmp_path):
         (["--agents", "ppo,a2c"], "unknown method 'a2c'"),
         (["--problems", "cartpole,nope"], "unknown problem 'nope'"),
         (["--variants", "maze=3-x"], "expected NAME=VARIANTS like maze=3-8"),
+        (["--variants", "maze"], "expected NAME=VARIANTS like maze=3-8"),
+        (["--sizes", "8-3"], "expected sizes like 3-8 or 3,5; got '8-3'"),
         (["--variants", "corridor=3"], "unknown problem 'corridor'"),
         (["--seeds", "0"], "must be >= 1, got 0"),
     ],

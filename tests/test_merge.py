@@ -3,6 +3,7 @@ written them all; a clash of configurations refused with nothing written."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import duckdb
@@ -69,6 +70,30 @@ def test_merged_parts_are_the_store_one_run_would_have_written(tmp_path, capsys)
     assert capsys.readouterr().out.startswith("merged 0 cell(s)")
     for ours, theirs in zip(_contents(tmp_path / "merged"), _contents(whole), strict=True):
         pd.testing.assert_frame_equal(ours, theirs)
+
+
+def test_only_the_chosen_problems_and_variants_are_merged(tmp_path, capsys):
+    pole = _cell("ppo", 3, seed=3)
+    pole = replace(pole, key=replace(pole.key, problem="cartpole", variant=None))
+    a3, a5, b5 = _cell("ppo", 3), _cell("ppo", 5, seed=1), _cell("dt-ppo", 5, seed=2)
+    source = _store(tmp_path / "source", pole, a3, a5, b5)
+    other = _cell("ppo", 3, config='{"lr": 1}', seed=4)  # clashes with a3, which is not chosen
+    target = _store(tmp_path / "target", other)
+    command = ["merge", str(target), str(source), "--problems", "cartpole,maze", "--sizes", "5"]
+    assert main(command) == 0
+    assert capsys.readouterr().out.startswith("merged 3 cell(s)")
+    cells = _contents(target)[0]
+    assert sorted(cells["cell_hash"]) == sorted(c.key.hash for c in (other, pole, a5, b5))
+    assert sorted(_contents(target)[1]["cell_hash"].unique()) == sorted(cells["cell_hash"])
+    alone = tmp_path / "alone"
+    assert main(["merge", str(alone), str(source), "--problems", "cartpole"]) == 0
+    assert _contents(alone)[0]["cell_hash"].tolist() == [pole.key.hash]
+    assert main(["merge", str(tmp_path / "some"), str(source), "--variants", "maze=3"]) == 0
+    chosen = {c.key.hash for c in (pole, a3)}
+    assert set(_contents(tmp_path / "some")[0]["cell_hash"]) == chosen
+    with pytest.raises(SystemExit) as exit_:
+        main(["merge", str(tmp_path / "never"), str(source), "--variants", "maze"])
+    assert exit_.value.code == 2 and not (tmp_path / "never").exists()
 
 
 def test_evaluations_travel_with_their_runs(tmp_path):

@@ -412,7 +412,8 @@ def _add_store_commands(commands) -> None:
         description="Copy into DIR/results.duckdb (created if needed) every cell of each "
         "SOURCE store that DIR lacks, with its runs, episodes, evaluations and saved agents: a "
         "study run in parts (on several machines, or resumed elsewhere) becomes one store for "
-        "report and reproduce. Two stores holding the same cell from different "
+        "report and reproduce. --problems, --variants and --sizes copy only those cells (a "
+        "study's cells reused by another). Two stores holding the same cell from different "
         "configurations, seeds or episodes are refused, and then nothing is merged.",
     )
     merge.add_argument("dir", type=Path, metavar="DIR", help="the folder of the merged store")
@@ -422,6 +423,22 @@ def _add_store_commands(commands) -> None:
         nargs="+",
         metavar="SOURCE",
         help="folders holding results.duckdb or an archive of one (export --format archive)",
+    )
+    merge.add_argument(
+        "--problems",
+        type=_problem_names,
+        metavar="NAMES",
+        help="copy only the cells of these comma-separated problems (default: every cell)",
+    )
+    merge.add_argument(
+        "--variants",
+        type=_variant_spec,
+        action="append",
+        metavar="NAME=VARIANTS",
+        help="of problem NAME, copy only these variants, e.g. maze=5 (repeatable)",
+    )
+    merge.add_argument(
+        "--sizes", type=_sizes, metavar="SIZES", help="the same as --variants maze=SIZES"
     )
     merge.set_defaults(handler=_merge, parser=merge)
     migrate = commands.add_parser(
@@ -777,9 +794,7 @@ def _print_summary(name: str, cell, episodes: int, wall: float) -> None:
 def _grid_spec(args: argparse.Namespace):
     from dtguided.experiments.grid import PAPER_PROBLEMS, scale_spec
 
-    variants = dict(args.variants or [])
-    if args.sizes is not None:
-        variants["maze"] = args.sizes
+    variants = _chosen_variants(args)
     problems = args.problems
     if args.study == "paper" and problems is None:
         problems = tuple(dict.fromkeys((*PAPER_PROBLEMS, *variants)))
@@ -923,6 +938,14 @@ def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
+def _chosen_variants(args: argparse.Namespace) -> dict[str, tuple[int, ...]]:
+    """``--variants NAME=VARIANTS`` (repeatable) and ``--sizes`` (the maze's) as one mapping."""
+    variants = dict(args.variants or [])
+    if args.sizes is not None:
+        variants["maze"] = args.sizes
+    return variants
+
+
 def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dtguided.experiments.artifacts import copy_agents
     from dtguided.experiments.output import check_output_dir
@@ -935,7 +958,7 @@ def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             stores = [sources.enter_context(opened_source(source)) for source in args.sources]
             check_output_dir(args.dir)
             with Store(args.dir) as store:
-                outcome = store.merge(stores)
+                outcome = store.merge(stores, args.problems, _chosen_variants(args))
                 hashes = store.cells()["cell_hash"].tolist()
     except (ValueError, StoreError) as error:
         if created and args.dir.is_dir():  # nothing written: not even an empty store

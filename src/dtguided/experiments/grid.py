@@ -279,11 +279,15 @@ def _without_seeds(key: CellKey) -> CellKey:
 
 
 def parse_variants(text: str) -> tuple[int, ...]:
-    """``"3,4,5"`` or ``"3-8"`` to a tuple of variants."""
+    """``"3,4,5"`` or ``"3-8"`` to a tuple of variants; ValueError where it names none."""
     if "-" in text:
         low, high = (int(t) for t in text.split("-", 1))
-        return tuple(range(low, high + 1))
-    return tuple(int(t) for t in text.split(",") if t)
+        variants = tuple(range(low, high + 1))
+    else:
+        variants = tuple(int(t) for t in text.split(",") if t)
+    if not variants:
+        raise ValueError(f"no variants in {text!r}")
+    return variants
 
 
 STUDIES = ("paper", "beyond", "injection", "dqn", "robustness")

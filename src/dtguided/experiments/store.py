@@ -17,7 +17,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -192,6 +192,27 @@ def _episodes_frame(data: CellData, run_ids: np.ndarray) -> pd.DataFrame:
             "wall_time": data.wall_times.ravel(),
         }
     )
+
+
+def _selection(problems: Sequence[str] | None, variants: Mapping[str, Sequence[int]] | None) -> str:
+    """A SQL condition on a cells table: of ``problems`` (all if None), and of a problem in
+    ``variants`` only those variants. Names are written as quoted literals, variants as ints."""
+    terms = []
+    if problems is not None:
+        terms.append(f"problem IN ({', '.join(_literal(name) for name in problems) or 'NULL'})")
+    for name, chosen in (variants or {}).items():
+        listed = ", ".join(str(int(v)) for v in chosen) or "NULL"
+        terms.append(f"(problem != {_literal(name)} OR variant IN ({listed}))")
+    return " AND ".join(terms) or "TRUE"
+
+
+def _literal(text: str) -> str:
+    return "'" + text.replace("'", "''") + "'"
+
+
+def _chosen_cells(source: str, chosen: str) -> str:
+    """The cells of attached ``source`` meeting ``chosen``, as a table expression."""
+    return f"(SELECT * FROM {source}.cells WHERE {chosen})"
 
 
 def _cell_name(problem: str, variant: int | None, method: str, preset: str) -> str:
@@ -402,16 +423,24 @@ class Store:
             "SELECT * FROM cells ORDER BY problem, variant, method, preset"
         ).df()
 
-    def merge(self, sources: Sequence[Path]) -> list[tuple[list[str], list[str]]]:
+    def merge(
+        self,
+        sources: Sequence[Path],
+        problems: Sequence[str] | None = None,
+        variants: Mapping[str, Sequence[int]] | None = None,
+    ) -> list[tuple[list[str], list[str]]]:
         """Copy the cells of the stores in folders ``sources`` that this one lacks, with their
         runs, episodes and evaluations, in one transaction: a study split over machines or
-        sessions, gathered into one store. Returns, per source, the names of the cells copied
-        and of those already here. Refused, with nothing written, when two of the stores hold
-        a cell of the same problem, variant, method and preset from another configuration,
-        seeds or episodes (the report could not tell them apart). A cell already here is kept
-        as it is (with its evaluations): the same key from another machine type may hold other
-        bits (``docs/guarantees.md``). A source migrated from schema 1 makes this store one
-        for reading too (its cell keys describe the old code)."""
+        sessions, gathered into one store. Only the sources' cells of ``problems`` (all if
+        None) are copied, and of a problem named in ``variants`` only those variants' (a study's
+        cells reused by another). Returns, per source, the names of the cells copied and of
+        those already here. Refused, with nothing written, when two of the stores hold a cell
+        of the same problem, variant, method and preset from another configuration, seeds or
+        episodes (the report could not tell them apart). A cell already here is kept as it is
+        (with its evaluations): the same key from another machine type may hold other bits
+        (``docs/guarantees.md``). A source migrated from schema 1 makes this store one for
+        reading too (its cell keys describe the old code)."""
+        chosen = _selection(problems, variants)
         names = [f"source_{i}" for i in range(len(sources))]
         migrated = False
         for source in sources:
@@ -424,7 +453,7 @@ class Store:
                 self.con.execute(
                     f"ATTACH ? AS {name} (READ_ONLY)", [str(Path(source) / STORE_NAME)]
                 )
-            catalogs = ["cells", *(f"{name}.cells" for name in names)]
+            catalogs = ["cells", *(_chosen_cells(name, chosen) for name in names)]
             clashes = [
                 row
                 for i, ours in enumerate(catalogs)
@@ -439,7 +468,7 @@ class Store:
                 )
             self.con.begin()
             try:
-                outcome = [self._copy_new_cells(name) for name in names]
+                outcome = [self._copy_new_cells(name, chosen) for name in names]
                 if migrated:  # old cell keys: the merged store is for reading, as its source
                     self.con.execute(
                         "INSERT INTO meta VALUES ('migrated_from', '1') ON CONFLICT DO NOTHING"
@@ -462,15 +491,16 @@ class Store:
             "a.method = b.method AND a.preset = b.preset AND a.cell_hash != b.cell_hash"
         ).fetchall()
 
-    def _copy_new_cells(self, source: str) -> tuple[list[str], list[str]]:
-        """Inside the merge's transaction: the cells of attached ``source`` not yet here."""
+    def _copy_new_cells(self, source: str, chosen: str) -> tuple[list[str], list[str]]:
+        """Inside the merge's transaction: the cells of attached ``source`` meeting SQL
+        condition ``chosen`` and not yet here."""
         theirs = self.con.execute(
             "SELECT problem, variant, method, preset, "
-            f"cell_hash IN (SELECT cell_hash FROM cells) FROM {source}.cells "
+            f"cell_hash IN (SELECT cell_hash FROM cells) FROM {_chosen_cells(source, chosen)} "
             "ORDER BY problem, variant, method, preset"
         ).fetchall()
         new = (
-            f"SELECT cell_hash FROM {source}.cells "
+            f"SELECT cell_hash FROM {_chosen_cells(source, chosen)} "
             "WHERE cell_hash NOT IN (SELECT cell_hash FROM cells)"
         )
         runs = f"run_id IN (SELECT run_id FROM {source}.runs WHERE cell_hash IN ({new}))"
