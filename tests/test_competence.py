@@ -70,7 +70,7 @@ def test_a_utility_found_ahead_spends_its_budget_then_one_episode_in_50():
     assert [episode for episode, probe in enumerate(kinds) if probe] == [0, 4, 8, 58]
 
 
-def test_probes_that_tell_nothing_spend_no_budget():
+def test_comparisons_that_tell_nothing_keep_the_frequent_cadence():
     state = start()
     kinds = []
     for _ in range(30):  # every episode of both kinds hits a maze's step cap: t = 0
@@ -78,6 +78,16 @@ def test_probes_that_tell_nothing_spend_no_budget():
         state = _episode(state, -1.0)
     assert (float(state.cap), float(state.t)) == (1.0, 0.0)
     assert [episode for episode, probe in enumerate(kinds) if probe] == list(range(0, 30, 4))
+
+
+def test_the_cadence_is_decided_again_at_every_probe():
+    due = start()._replace(since_probe=jnp.int32(3), probe_count=jnp.int32(8), t=jnp.float32(0.3))
+    assert not probing(due)  # ahead past the budget, never cut: one in 50
+    assert probing(due._replace(t=jnp.float32(0.0)))  # the last comparison told nothing
+    assert probing(due._replace(t=jnp.float32(-0.1)))  # behind again (a cut, too)
+    assert probing(due._replace(cap=jnp.float32(0.5)))  # ahead, but cut once: one in 4 for good
+    assert not probing(due._replace(cap=jnp.float32(0.5), t=jnp.float32(0.5)))  # proven
+    assert probing(due._replace(probe_count=jnp.int32(2)))  # ahead within the budget
 
 
 def test_a_proven_utility_is_probed_one_episode_in_50():

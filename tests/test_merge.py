@@ -91,9 +91,40 @@ def test_only_the_chosen_problems_and_variants_are_merged(tmp_path, capsys):
     assert main(["merge", str(tmp_path / "some"), str(source), "--variants", "maze=3"]) == 0
     chosen = {c.key.hash for c in (pole, a3)}
     assert set(_contents(tmp_path / "some")[0]["cell_hash"]) == chosen
+    for bad in (["--variants", "maze"], ["--variants", "mazee=5"], ["--variants", "cartpole=1"]):
+        with pytest.raises(SystemExit) as exit_:
+            main(["merge", str(tmp_path / "never"), str(source), *bad])
+        assert exit_.value.code == 2 and not (tmp_path / "never").exists()
     with pytest.raises(SystemExit) as exit_:
-        main(["merge", str(tmp_path / "never"), str(source), "--variants", "maze"])
+        main(["merge", str(tmp_path / "never"), str(source), "--problems", ","])
     assert exit_.value.code == 2 and not (tmp_path / "never").exists()
+
+
+def test_the_choice_covers_corrupted_forms_agents_files_and_clashes(tmp_path, capsys):
+    wrong3 = _cell("ppo", 3, seed=5)
+    wrong3 = replace(wrong3, key=replace(wrong3.key, problem="maze+inverted@1"))
+    wrong5 = _cell("ppo", 5, seed=6)
+    wrong5 = replace(wrong5, key=replace(wrong5.key, problem="maze+inverted@1"))
+    a3 = _cell("ppo", 3)
+    source = _store(tmp_path / "source", wrong3, wrong5, a3)
+    for cell in (wrong3, wrong5, a3):
+        agents_file(source, cell.key.hash).parent.mkdir(exist_ok=True)
+        agents_file(source, cell.key.hash).write_bytes(b"saved networks")
+    target = _store(tmp_path / "target", a3)  # already here, its agents file not: not chosen
+    assert main(["merge", str(target), str(source), "--sizes", "5"]) == 0
+    assert "merged 1 cell(s)" in capsys.readouterr().out
+    assert _contents(target)[0]["cell_hash"].tolist() == [a3.key.hash, wrong5.key.hash]
+    assert agents_file(target, wrong5.key.hash).is_file()
+    assert not agents_file(target, a3.key.hash).exists()
+    clash = _store(tmp_path / "clash", _cell("ppo", 5, config='{"lr": 1}', seed=1))
+    before = _contents(clash)
+    with pytest.raises(SystemExit) as exit_:  # a chosen cell that clashes is still refused
+        main(
+            ["merge", str(clash), str(_store(tmp_path / "other", _cell("ppo", 5))), "--sizes", "5"]
+        )
+    assert exit_.value.code == 2
+    for ours, theirs in zip(_contents(clash), before, strict=True):
+        pd.testing.assert_frame_equal(ours, theirs)
 
 
 def test_evaluations_travel_with_their_runs(tmp_path):

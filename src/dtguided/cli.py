@@ -68,9 +68,12 @@ def _problem_names(text: str) -> tuple[str, ...]:
     from dtguided.problems import get_problem
 
     try:  # by their own names: cartpole+inverted@1.0 is cartpole+inverted@1
-        return tuple(get_problem(n).name for n in text.split(",") if n)
+        names = tuple(get_problem(n).name for n in text.split(",") if n)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated problem names; got {text!r}")
+    return names
 
 
 def _variant_spec(text: str) -> tuple[str, tuple[int, ...]]:
@@ -946,20 +949,35 @@ def _chosen_variants(args: argparse.Namespace) -> dict[str, tuple[int, ...]]:
     return variants
 
 
+def _checked_variants(args: argparse.Namespace) -> dict[str, tuple[int, ...]]:
+    """:func:`_chosen_variants`, each of a known problem with variants and in its range
+    (ValueError otherwise)."""
+    from dtguided.problems import get_problem
+
+    variants = _chosen_variants(args)
+    for name, chosen in variants.items():
+        problem = get_problem(name)
+        for variant in chosen:
+            problem.check_variant(variant)
+    return variants
+
+
 def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dtguided.experiments.artifacts import copy_agents
     from dtguided.experiments.output import check_output_dir
-    from dtguided.experiments.store import STORE_NAME, Store, StoreError, opened_source
+    from dtguided.experiments.store import STORE_NAME, Store, StoreError, opened_source, selection
 
     target = args.dir / STORE_NAME
     created, made_dir = not target.exists(), not args.dir.exists()
     try:
+        variants = _checked_variants(args)
         with ExitStack() as sources:
             stores = [sources.enter_context(opened_source(source)) for source in args.sources]
             check_output_dir(args.dir)
             with Store(args.dir) as store:
-                outcome = store.merge(stores, args.problems, _chosen_variants(args))
-                hashes = store.cells()["cell_hash"].tolist()
+                outcome = store.merge(stores, args.problems, variants)
+                chosen = store.cells(selection(args.problems, variants))
+                hashes = chosen["cell_hash"].tolist()
     except (ValueError, StoreError) as error:
         if created and args.dir.is_dir():  # nothing written: not even an empty store
             target.unlink(missing_ok=True)

@@ -59,8 +59,8 @@ class DQNConfig:
 
 
 #: The settings of a problem without tuned ones (every problem but cart pole): the zoo's with a
-#: 64x64 network and 64 gradient steps per rollout, a ninth of the compute, learning as well on
-#: the 5x5 and 8x8 mazes (docs/dqn.md).
+#: 64x64 network and 64 gradient steps per rollout, a ninth of the compute, no worse on the 5x5
+#: and 8x8 mazes within what 8 seeds can tell (docs/dqn.md).
 COMPACT = DQNConfig(hidden=(64, 64), gradient_steps=64)
 
 

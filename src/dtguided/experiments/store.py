@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from dtguided.algos.checkpoints import Checkpoints
+from dtguided.problems.problem import SEPARATOR
 
 SCHEMA_VERSION = 2
 STORE_NAME = "results.duckdb"
@@ -194,15 +195,18 @@ def _episodes_frame(data: CellData, run_ids: np.ndarray) -> pd.DataFrame:
     )
 
 
-def _selection(problems: Sequence[str] | None, variants: Mapping[str, Sequence[int]] | None) -> str:
+def selection(problems: Sequence[str] | None, variants: Mapping[str, Sequence[int]] | None) -> str:
     """A SQL condition on a cells table: of ``problems`` (all if None), and of a problem in
-    ``variants`` only those variants. Names are written as quoted literals, variants as ints."""
+    ``variants`` or its corrupted forms (``NAME+...``) only those variants. Names are written
+    as quoted literals, variants as ints."""
     terms = []
     if problems is not None:
         terms.append(f"problem IN ({', '.join(_literal(name) for name in problems) or 'NULL'})")
     for name, chosen in (variants or {}).items():
         listed = ", ".join(str(int(v)) for v in chosen) or "NULL"
-        terms.append(f"(problem != {_literal(name)} OR variant IN ({listed}))")
+        corrupted = _literal(f"{name}{SEPARATOR}")
+        forms = f"(problem = {_literal(name)} OR starts_with(problem, {corrupted}))"
+        terms.append(f"(NOT {forms} OR variant IN ({listed}))")
     return " AND ".join(terms) or "TRUE"
 
 
@@ -418,9 +422,10 @@ class Store:
             "SELECT * FROM runs ORDER BY problem, variant, method, preset, seed"
         ).df()
 
-    def cells(self) -> pd.DataFrame:
+    def cells(self, chosen: str = "TRUE") -> pd.DataFrame:
+        """The cells meeting SQL condition ``chosen`` (:func:`selection`; all by default)."""
         return self.con.execute(
-            "SELECT * FROM cells ORDER BY problem, variant, method, preset"
+            f"SELECT * FROM cells WHERE {chosen} ORDER BY problem, variant, method, preset"
         ).df()
 
     def merge(
@@ -432,15 +437,16 @@ class Store:
         """Copy the cells of the stores in folders ``sources`` that this one lacks, with their
         runs, episodes and evaluations, in one transaction: a study split over machines or
         sessions, gathered into one store. Only the sources' cells of ``problems`` (all if
-        None) are copied, and of a problem named in ``variants`` only those variants' (a study's
-        cells reused by another). Returns, per source, the names of the cells copied and of
-        those already here. Refused, with nothing written, when two of the stores hold a cell
-        of the same problem, variant, method and preset from another configuration, seeds or
-        episodes (the report could not tell them apart). A cell already here is kept as it is
-        (with its evaluations): the same key from another machine type may hold other bits
+        None) are copied, and of a problem named in ``variants`` (and its corrupted forms,
+        ``maze+inverted@1``) only those variants' (a study's cells reused by another).
+        Returns, per source, the names of the cells copied and of those already here.
+        Refused, with nothing written, when two of the stores hold a chosen cell of the same
+        problem, variant, method and preset from another configuration, seeds or episodes
+        (the report could not tell them apart). A cell already here is kept as it is (with
+        its evaluations): the same key from another machine type may hold other bits
         (``docs/guarantees.md``). A source migrated from schema 1 makes this store one for
         reading too (its cell keys describe the old code)."""
-        chosen = _selection(problems, variants)
+        chosen = selection(problems, variants)
         names = [f"source_{i}" for i in range(len(sources))]
         migrated = False
         for source in sources:

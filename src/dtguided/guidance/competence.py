@@ -1,13 +1,15 @@
 """Competence-based guidance: w falls when the guided policy does worse than the network alone.
 
 Some episodes of a run are *probes*, acted by the network alone (w = 0); the others are guided
-at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. The first episode is a probe, then
-one in :data:`PROBE_EVERY_UNPROVEN` until the utility has *proven* itself (the last comparison's
-t at least :data:`PROVEN`) or :data:`BUDGET` probes have found it ahead (the last t above 0,
-the cap never cut), one in :data:`PROBE_EVERY` after: probing is what the rule costs a good
+at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. The first episode is a probe; the
+cadence after is re-decided at every probe: one in :data:`PROBE_EVERY` while the utility has
+*proven* itself (the last comparison's t at least :data:`PROVEN`), or while at least
+:data:`BUDGET` probes are in, the last comparison found it ahead (t above 0) and the cap was
+never cut; one in :data:`PROBE_EVERY_UNPROVEN` otherwise. Probing is what the rule costs a good
 utility (on a maze a probe early on is a random walk), so it probes often only while the
-utility may be doing harm. Probes that tell nothing (every return of both kinds equal, t = 0:
-a maze whose guided episodes and probes all hit the step cap) spend no budget.
+utility may be doing harm. A comparison that tells nothing (every return of both kinds equal,
+t = 0: a maze whose guided episodes and probes all hit the step cap) keeps the frequent
+cadence.
 
 At the end of each probe the returns of the last :data:`WINDOW` guided episodes are compared
 with those of the last :data:`WINDOW` probes by Welch's t statistic; where the guided ones are
@@ -36,11 +38,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-#: One episode in PROBE_EVERY is a probe once the utility has proven itself or spent the budget...
+#: One episode in PROBE_EVERY is a probe while the utility is proven, or ahead past the budget...
 PROBE_EVERY = 50
-#: ... and one in PROBE_EVERY_UNPROVEN before.
+#: ... and one in PROBE_EVERY_UNPROVEN otherwise.
 PROBE_EVERY_UNPROVEN = 4
-#: Probes at the unproven cadence at most (the first included) while the utility is ahead.
+#: Probes (the first included) before a utility ahead but not proven is probed sparsely.
 BUDGET = 3
 #: The t statistic (guided minus probes) at which the utility has proven itself.
 PROVEN = 0.5

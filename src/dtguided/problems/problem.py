@@ -61,7 +61,8 @@ class Problem:
     #: The methods the grid runs on it by default (None: every registered method it supports).
     grid_methods: ClassVar[tuple[str, ...] | None] = None
     has_expert: ClassVar[bool] = False
-    #: rl-baselines3-zoo has tuned DQN settings for it (DQN's defaults; else ``dqn.COMPACT``).
+    #: DQN's defaults (rl-baselines3-zoo's CartPole-v1 settings) were tuned for it; else the
+    #: compact ones (``dqn.COMPACT``).
     dqn_tuned: ClassVar[bool] = False
     #: Raised whenever the problem changes what a run of it does (as Gymnasium versions its
     #: ids): part of every cell's key, so a store's cells of an older version are not resumed
