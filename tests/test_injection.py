@@ -77,10 +77,23 @@ def test_jsrl_hands_over_at_ceil_w_times_the_horizon():
     obs, u = jnp.array([0.0, 0.0, 0.05, 0.0]), jnp.array([-1.0, 1.0])
     # After 5,000 of the schedule's 10,000 steps w = 0.5: the guide takes steps 0..49.
     for episode_step, guide in ((0, True), (49, True), (50, False)):
-        decision = method.decide(params, obs, u, jnp.int32(5000), 0, jnp.int32(episode_step), ())
+        clock = jnp.int32(5000), 0, jnp.int32(episode_step)
+        decision = method.decide(params, obs, u, *clock, method.start_adaptation(100))
         assert bool(decision.extras) is guide
         expected = method.prior.log_prob(u) if guide else actor_logits(params, obs)
         np.testing.assert_allclose(decision.logits, expected, rtol=1e-6)
+
+
+def test_jsrls_horizon_is_each_runs_episode_cap_unless_set():
+    problem = get_problem("maze")
+    method = configure("jsrl-ppo", problem)
+    runs = problem.runs(method, (0, 1), 1, variants=(3, 5))
+    state = init_runs(runs, stack_runs(runs.env_params))
+    assert state.adaptation.tolist() == [90, 90, 250, 250]  # 10 steps a cell
+    assert int(method.acting_adaptation(250)) == 250  # a saved agent acts as its runs did
+    assert int(replace(method, horizon=40).start_adaptation(jnp.int32(250))) == 40
+    with pytest.raises(ValueError, match="horizon must be >= 1"):
+        replace(method, horizon=0)
 
 
 @pytest.mark.slow

@@ -38,7 +38,9 @@ class Policy:
     prior: Prior
     guidance_weight: float | None = None
 
-    def logits(self, params, obs, belief, env_params, env_steps, minibatches, episode_step):
+    def logits(
+        self, params, obs, belief, env_params, env_steps, minibatches, episode_step, episode_cap
+    ):
         utilities = None if self.utility is None else self.utility(belief, obs, env_params)
         if self.guidance_weight is None:
             return self.method.decide(
@@ -48,7 +50,7 @@ class Policy:
                 env_steps,
                 minibatches,
                 episode_step,
-                (),  # no adaptation apart from training: the time schedule's w at the clock
+                self.method.acting_adaptation(episode_cap),
             ).logits
         weight = jnp.float32(self.guidance_weight)
         return fuse(
@@ -94,7 +96,7 @@ def episode(
     def step(carry, _):
         state, obs, belief, key, t, over = carry
         key, act_key, step_key = jax.random.split(key, 3)
-        logits = policy.logits(params, obs, belief, env_params, env_steps, minibatches, t)
+        logits = policy.logits(params, obs, belief, env_params, env_steps, minibatches, t, cap)
         action = jnp.where(
             greedy, jnp.argmax(logits), jax.random.categorical(act_key, logits)
         ).astype(jnp.int32)
@@ -133,8 +135,9 @@ class Agent:
         """The logits the agent acts from on ``obs`` (``episode_step``: the steps already
         taken in the episode, for methods whose policy depends on it, such as JSRL's)."""
         clock = (jnp.int32(self.env_steps), jnp.int32(self.minibatches), jnp.int32(episode_step))
+        cap = jnp.int32(self.env.episode_cap(self.env_params))
         return _logits(
-            self.policy, self.params, jnp.asarray(obs), self.belief, self.env_params, *clock
+            self.policy, self.params, jnp.asarray(obs), self.belief, self.env_params, *clock, cap
         )
 
     def episodes(self, keys: jax.Array, greedy: bool = False) -> Episode:
@@ -161,8 +164,8 @@ class Agent:
 
 
 @partial(jax.jit, static_argnums=0)
-def _logits(policy, params, obs, belief, env_params, env_steps, minibatches, episode_step):
-    return policy.logits(params, obs, belief, env_params, env_steps, minibatches, episode_step)
+def _logits(policy, params, obs, belief, env_params, env_steps, minibatches, episode_step, cap):
+    return policy.logits(params, obs, belief, env_params, env_steps, minibatches, episode_step, cap)
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))

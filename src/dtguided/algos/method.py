@@ -7,7 +7,8 @@ role that the generic training program calls (Rejax's shape):
   stored with the transition and the guidance weight in force;
 - :meth:`Method.start_adaptation`, :meth:`Method.adapt`: what a method carries across the
   steps of a run besides its learner, and how each step changes it (the competence of its
-  guidance: ``guidance.competence``); by default nothing;
+  guidance: ``guidance.competence``; JSRL's horizon, the run's episode cap); by default
+  nothing; :meth:`Method.acting_adaptation`: what a saved agent acts with in its place;
 - :meth:`Method.choose`: the action (a sample from those logits unless the method says else);
 - :meth:`Method.record`: what it keeps from the step for its own update beside PPO's
   transition (a heuristic's value of the state and the next, whether a guide acted);
@@ -172,11 +173,21 @@ class Method:
         adaptation,
     ) -> Decision:
         """``episode_step``: the steps already taken in the current episode; ``adaptation``:
-        the run's :meth:`adapt` state in training, ``()`` for a saved agent acting apart."""
+        the run's :meth:`adapt` state in training, :meth:`acting_adaptation`'s for a saved
+        agent acting apart."""
         raise NotImplementedError
 
-    def start_adaptation(self) -> Any:
-        """One run's adaptation state before its first step (a pytree; ``()``: none)."""
+    def start_adaptation(self, episode_cap: jax.Array) -> Any:
+        """One run's adaptation state before its first step (a pytree; ``()``: none), given
+        the most steps its episodes can take."""
+        del episode_cap
+        return ()
+
+    def acting_adaptation(self, episode_cap) -> Any:
+        """The adaptation state of a saved agent acting apart from training, which has no run
+        to adapt from: by default ``()``, which a method reads as "the schedule's w at the
+        clock"."""
+        del episode_cap
         return ()
 
     def adapt(

@@ -75,7 +75,13 @@ def _empty_log(episodes: int) -> EpisodeLog:
 
 
 def _start(
-    learner: LearnerState, seed: jax.Array, env_params: Any, env: Env, method: Method, episodes: int
+    learner: LearnerState,
+    seed: jax.Array,
+    env_params: Any,
+    episode_cap: jax.Array,
+    env: Env,
+    method: Method,
+    episodes: int,
 ) -> RunState:
     """One run's starting state around its fresh learner (pure: vmapped over the runs)."""
     key, reset_key = jax.random.split(jax.random.fold_in(jax.random.key(seed), _RUN_STREAM))
@@ -92,7 +98,7 @@ def _start(
         zero,
         jnp.float32(0.0),
         zero,
-        method.start_adaptation(),
+        method.start_adaptation(episode_cap),
         _empty_log(episodes),
         Health(jnp.int32(-1), jnp.zeros_like(obs, dtype=jnp.float32), jnp.int32(-1)),
     )
@@ -105,8 +111,9 @@ def init_runs(runs: Runs, env_params: Any) -> RunState:
     arrays, whose allocations cost more memory than the runs themselves.
     """
     learners = runs.method.init_learners(runs.seeds, runs.env)
-    start = jax.vmap(lambda lr, s, p: _start(lr, s, p, runs.env, runs.method, runs.episodes))
-    return jax.jit(start)(learners, jnp.asarray(runs.seeds, dtype=jnp.int32), env_params)
+    caps = jnp.asarray([runs.env.episode_cap(p) for p in runs.env_params], dtype=jnp.int32)
+    start = jax.vmap(lambda lr, s, p, c: _start(lr, s, p, c, runs.env, runs.method, runs.episodes))
+    return jax.jit(start)(learners, jnp.asarray(runs.seeds, dtype=jnp.int32), env_params, caps)
 
 
 def _record(log: EpisodeLog, done: jax.Array, ret, length, weight, step) -> EpisodeLog:

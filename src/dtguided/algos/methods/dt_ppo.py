@@ -94,7 +94,8 @@ class DTGuidedPPO(Method):
         stored = guidance if self.update_guidance == "stored" else log_prior
         return Decision(fuse(actor_logits(params, obs), guidance), stored, weight)
 
-    def start_adaptation(self):
+    def start_adaptation(self, episode_cap):
+        del episode_cap
         return competence.start() if self.schedule.adapts else ()
 
     def describe(self) -> dict:

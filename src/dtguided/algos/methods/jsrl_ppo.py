@@ -1,7 +1,8 @@
 """JSRL PPO: Jump-Start RL (Uchendu et al., ICML 2023) with the DT agent as the guide. The
 guide acts for the first ``h`` steps of each episode, the network after; ``h`` shrinks from
-``horizon`` to 0 as the guidance weight ``w`` decays (``h = ceil(w * horizon)``), so the
-network starts from states ever closer to the episode's start.
+the horizon ``H`` to 0 as the guidance weight ``w`` decays (``h = ceil(w * H)``), so the
+network starts from states ever closer to the episode's start. ``H`` is the run's episode cap
+unless set: JSRL's curriculum starts from the guide's whole episode.
 
 JSRL's paper shrinks ``h`` in stages, each when the learner's return reaches a threshold;
 here the stages follow ``w``'s schedule, the same budget as DT-guided PPO's. PPO is on-policy:
@@ -28,17 +29,16 @@ from dtguided.guidance.schedules import GuidanceSchedule, linear, refuse_adaptiv
 from dtguided.guidance.utilities import Utility
 
 
-def guide_steps(weight, horizon: int):
-    """``h = ceil(w * horizon)``: how many steps of an episode the guide takes."""
+def guide_steps(weight, horizon):
+    """``h = ceil(w * H)``: how many steps of an episode the guide takes."""
     return jnp.ceil(weight * horizon).astype(jnp.int32)
 
 
 @register_method
 @dataclass(frozen=True)
 class JSRLPPO(PPO):
-    """``horizon``: the guide's steps per episode while ``w = 1`` (100: the paper's cart-pole
-    episode; shorter than the DT agent's walk to the exit of most of gym-maze's mazes from the
-    5x5 on, so there the network takes over short of it: docs/injection-study.md)."""
+    """``horizon``: the guide's steps per episode while ``w = 1``; ``None`` (the default): the
+    run's episode cap, so that at first the guide plays whole episodes on every problem."""
 
     name = "jsrl-ppo"
     label = "JSRL PPO"
@@ -51,25 +51,31 @@ class JSRLPPO(PPO):
     prior: Prior = field(default_factory=Prior)
     dt_action: DTAction = "sample"
     schedule: GuidanceSchedule = field(default_factory=GuidanceSchedule)
-    horizon: int = 100
+    horizon: int | None = None
 
     def __post_init__(self) -> None:
         require_utility(self)
         refuse_adaptive(self)
         check_dt_action(self.dt_action)
-        if self.horizon < 1:
+        if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
 
     def decide(
         self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation
     ) -> Decision:
-        del adaptation
         weight = self.schedule.weight(env_steps, minibatches)
-        guide = episode_step < guide_steps(weight, self.horizon)
+        guide = episode_step < guide_steps(weight, adaptation)
         own = actor_logits(params, obs)
         guided = dt_logits(utilities, self.prior.log_prob(utilities), self.dt_action)
         logits = jnp.where(guide, guided, own)
         return Decision(logits, jnp.zeros_like(own), weight, guide)
+
+    def start_adaptation(self, episode_cap):
+        """The run's horizon ``H``: carried as its adaptation state, which never changes."""
+        return jnp.int32(episode_cap if self.horizon is None else self.horizon)
+
+    def acting_adaptation(self, episode_cap):
+        return self.start_adaptation(episode_cap)
 
     def update(self, learner, rollout, last_obs, key, env_steps, minibatches):
         del env_steps, minibatches
