@@ -109,3 +109,28 @@ def test_the_phases_table_and_the_optimality_gap_on_known_returns(tmp_path):
     # Normalised to [0, 1] over the return range [-1, 1]: KL PPO's runs score 0.25, gap 0.75.
     assert gaps["KL PPO"].startswith("0.750 [0.750, 0.750]")
     assert gaps["DT-guided PPO"].startswith("0.500 [")
+
+
+@pytest.mark.slow
+def test_each_method_is_paired_with_its_own_baseline(tmp_path):
+    """DT-guided DQN against DQN, DT-guided PPO against PPO, in one table (a merged store of
+    the DQN and injection studies); the DT agent has no baseline."""
+    with Store(tmp_path) as store:
+        store.write_cell(_cell("dqn", np.full((10, 120), -0.6)))
+        store.write_cell(_cell("dt-dqn", np.full((10, 120), -0.2)))
+        store.write_cell(_cell("ppo", np.full((10, 120), 0.1)))
+        store.write_cell(_cell("dt-ppo", np.full((10, 120), 0.4)))
+        store.write_cell(_cell("dt", np.full((10, 120), 0.0)))
+    with Store(tmp_path, read_only=True) as store:
+        sections = build(store, tmp_path)
+    maze = next(s for s in sections if s.title.startswith("Maze"))
+    phases = next(t for t in maze.tables if t.caption.startswith("Early and final"))
+    assert phases.header[3] == "- baseline" and "(PPO's, DQN's)" in phases.caption
+    differences = {row[1]: row[3].split(" [")[0] for row in phases.rows}
+    assert differences == {
+        "DT": "-",
+        "PPO": "-",
+        "DT-guided PPO": "0.30",
+        "DQN": "-",
+        "DT-guided DQN": "0.40",
+    }

@@ -132,6 +132,9 @@ class Method:
     hatch: ClassVar[str] = ""
     summary: ClassVar[str] = ""
     learns: ClassVar[bool] = True
+    #: The method without the utility that it is compared with (the report's paired
+    #: differences): the learner it builds on; None for one that learns nothing.
+    baseline: ClassVar[str | None] = "ppo"
     ppo: PPOConfig
     #: The utility the training loop evaluates at every step (None: it needs none).
     utility: Utility | None = None

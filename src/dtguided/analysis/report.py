@@ -36,6 +36,7 @@ from dtguided.analysis.results import (
     cell_name,
     cells_from,
     find,
+    method_baseline,
     method_label,
     method_order,
     preset_order,
@@ -197,36 +198,43 @@ PHASES = (("first 50", 0, 50), ("first 100", 0, 100), ("last 50", -50, None))
 def _phases_table(
     cells: list[Cell], problem: str, preset: str, everything: list[Cell]
 ) -> Table | None:
-    """Early and final returns of every method with the paired difference from PPO's (of
-    the problem with its true utility, for a corrupted one: ``everything`` holds it)."""
+    """Early and final returns of every method with the paired difference from its baseline's
+    (:attr:`Method.baseline`: PPO's, or DQN's for DT-guided DQN; of the problem with its true
+    utility, for a corrupted one: ``everything`` holds it)."""
     methods = _methods(cells)
     if len(methods) < 3:
         return None
-    baseline = paper_values.BASELINE
     rows = []
     for variant in variants_of(cells):
-        base = find(everything, split_corruption(problem)[0], baseline, preset, variant)
         for method in methods:
             cell = find(cells, problem, method, preset, variant)
             if cell is None:
                 continue
+            reference = method_baseline(method)
+            base = None
+            if reference is not None and reference != method:
+                base = find(everything, split_corruption(problem)[0], reference, preset, variant)
             row = [_row_label(problem, variant), method_label(method)]
             for _, start, end in PHASES:
                 ours = window_means(cell.returns, start, end)
                 row.append(_fmt(bootstrap_mean(ours)))
-                paired = base is not None and method != baseline
-                if paired and np.array_equal(base.seeds, cell.seeds):
+                if base is not None and np.array_equal(base.seeds, cell.seeds):
                     row.append(_fmt(bootstrap_mean(ours - window_means(base.returns, start, end))))
                 else:
                     row.append("-")
             rows.append(row)
+    references = sorted({method_baseline(m) for m in methods} - {None}, key=method_order)
+    references = references or [paper_values.BASELINE]
+    labels = [f"{method_label(r)}'s" for r in references]
+    whose = labels[0] if len(labels) == 1 else "its baseline's (" + ", ".join(labels) + ")"
+    column = f"- {method_label(references[0])}" if len(labels) == 1 else "- baseline"
     header = [_row_header(cells, problem), "method"]
     for label, _, _ in PHASES:
-        header += [label, f"- {method_label(baseline)}"]
+        header += [label, column]
     caption = (
         "Early and final returns: each run's mean return over its first 50 and 100 and its "
         f"last 50 episodes (all of a shorter run), mean over seeds [95% CI], and the "
-        f"difference from {method_label(baseline)}'s, paired by seed [95% CI]."
+        f"difference from {whose}, paired by seed [95% CI]."
     )
     return Table(header, rows, caption)
 

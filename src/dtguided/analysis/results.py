@@ -17,6 +17,7 @@ import pandas as pd
 import dtguided.problems  # noqa: F401 (registers the paper's problems)
 from dtguided.algos.method import Method, get_method, method_names
 from dtguided.algos.presets import PRESETS
+from dtguided.analysis import paper_values
 from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
 
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
@@ -43,6 +44,13 @@ def method_label(name: str) -> str:
     """The method's legend label; its name where it is not registered here."""
     method = _method(name)
     return name if method is None else method.label
+
+
+def method_baseline(name: str) -> str | None:
+    """The method the report pairs it with (:attr:`Method.baseline`); PPO where it is not
+    registered here."""
+    method = _method(name)
+    return paper_values.BASELINE if method is None else method.baseline
 
 
 def method_colour(name: str) -> str:

@@ -35,6 +35,7 @@ class DQN(Method):
     hatch = "x"
     summary = "DQN with a replay buffer and target network (rl-zoo's CartPole-v1 settings)"
     has_actor = False
+    baseline = "dqn"
 
     dqn: dqn.DQNConfig = field(default_factory=dqn.DQNConfig)
 
