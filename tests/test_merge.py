@@ -95,9 +95,27 @@ def test_only_the_chosen_problems_and_variants_are_merged(tmp_path, capsys):
         with pytest.raises(SystemExit) as exit_:
             main(["merge", str(tmp_path / "never"), str(source), *bad])
         assert exit_.value.code == 2 and not (tmp_path / "never").exists()
-    with pytest.raises(SystemExit) as exit_:
-        main(["merge", str(tmp_path / "never"), str(source), "--problems", ","])
-    assert exit_.value.code == 2 and not (tmp_path / "never").exists()
+    for bad in (["--problems", ","], ["--agents", ","], ["--agents", "ppo,jsrl"]):
+        with pytest.raises(SystemExit) as exit_:
+            main(["merge", str(tmp_path / "never"), str(source), *bad])
+        assert exit_.value.code == 2 and not (tmp_path / "never").exists()
+
+
+def test_all_but_one_methods_cells_are_merged_for_a_rerun(tmp_path, capsys):
+    """A method whose default changed (JSRL's horizon): merge every other method's cells, then
+    the grid reruns only its own. The clash of its old cell is not chosen, so not refused."""
+    old_jsrl, ppo, dt_ppo = (
+        _cell("jsrl-ppo", 5),
+        _cell("ppo", 5, seed=1),
+        _cell("dt-ppo", 5, seed=2),
+    )
+    source = _store(tmp_path / "source", old_jsrl, ppo, dt_ppo)
+    target = _store(tmp_path / "target", _cell("jsrl-ppo", 5, config='{"horizon": 250}', seed=3))
+    assert main(["merge", str(target), str(source), "--agents", "ppo,dt-ppo"]) == 0
+    assert capsys.readouterr().out.startswith("merged 2 cell(s)")
+    methods = _contents(target)[0].set_index("cell_hash")["method"]
+    assert sorted(methods) == ["dt-ppo", "jsrl-ppo", "ppo"]
+    assert old_jsrl.key.hash not in methods.index
 
 
 def test_the_choice_covers_corrupted_forms_agents_files_and_clashes(tmp_path, capsys):

@@ -53,6 +53,8 @@ def _variant_of(problem: Problem) -> Callable[[str], int]:
 def _names(known: Callable[[], tuple[str, ...]], what: str) -> Callable[[str], tuple[str, ...]]:
     def parse(text: str) -> tuple[str, ...]:
         names = tuple(n for n in text.split(",") if n)
+        if not names:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {what} names; got {text!r}")
         for name in names:
             if name not in known():
                 raise argparse.ArgumentTypeError(
@@ -415,8 +417,9 @@ def _add_store_commands(commands) -> None:
         description="Copy into DIR/results.duckdb (created if needed) every cell of each "
         "SOURCE store that DIR lacks, with its runs, episodes, evaluations and saved agents: a "
         "study run in parts (on several machines, or resumed elsewhere) becomes one store for "
-        "report and reproduce. --problems, --variants and --sizes copy only those cells (a "
-        "study's cells reused by another). Two stores holding the same cell from different "
+        "report and reproduce. --problems, --variants, --sizes and --agents copy only those "
+        "cells (a study's cells reused by another, or all but those of a method to rerun). "
+        "Two stores holding the same cell from different "
         "configurations, seeds or episodes are refused, and then nothing is merged.",
     )
     merge.add_argument("dir", type=Path, metavar="DIR", help="the folder of the merged store")
@@ -442,6 +445,12 @@ def _add_store_commands(commands) -> None:
     )
     merge.add_argument(
         "--sizes", type=_sizes, metavar="SIZES", help="the same as --variants maze=SIZES"
+    )
+    merge.add_argument(
+        "--agents",
+        type=_names(method_names, "method"),
+        metavar="METHODS",
+        help="copy only the cells of these comma-separated methods (default: every method)",
     )
     merge.set_defaults(handler=_merge, parser=merge)
     migrate = commands.add_parser(
@@ -975,8 +984,8 @@ def _merge(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             stores = [sources.enter_context(opened_source(source)) for source in args.sources]
             check_output_dir(args.dir)
             with Store(args.dir) as store:
-                outcome = store.merge(stores, args.problems, variants)
-                chosen = store.cells(selection(args.problems, variants))
+                outcome = store.merge(stores, args.problems, variants, args.agents)
+                chosen = store.cells(selection(args.problems, variants, args.agents))
                 hashes = chosen["cell_hash"].tolist()
     except (ValueError, StoreError) as error:
         if created and args.dir.is_dir():  # nothing written: not even an empty store

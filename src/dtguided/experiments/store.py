@@ -195,13 +195,18 @@ def _episodes_frame(data: CellData, run_ids: np.ndarray) -> pd.DataFrame:
     )
 
 
-def selection(problems: Sequence[str] | None, variants: Mapping[str, Sequence[int]] | None) -> str:
-    """A SQL condition on a cells table: of ``problems`` (all if None), and of a problem in
-    ``variants`` or its corrupted forms (``NAME+...``) only those variants. Names are written
-    as quoted literals, variants as ints."""
+def selection(
+    problems: Sequence[str] | None,
+    variants: Mapping[str, Sequence[int]] | None,
+    methods: Sequence[str] | None = None,
+) -> str:
+    """A SQL condition on a cells table: of ``problems`` and ``methods`` (all if None), and of
+    a problem in ``variants`` or its corrupted forms (``NAME+...``) only those variants. Names
+    are written as quoted literals, variants as ints."""
     terms = []
-    if problems is not None:
-        terms.append(f"problem IN ({', '.join(_literal(name) for name in problems) or 'NULL'})")
+    for column, names in (("problem", problems), ("method", methods)):
+        if names is not None:
+            terms.append(f"{column} IN ({', '.join(_literal(n) for n in names) or 'NULL'})")
     for name, chosen in (variants or {}).items():
         listed = ", ".join(str(int(v)) for v in chosen) or "NULL"
         corrupted = _literal(f"{name}{SEPARATOR}")
@@ -433,12 +438,14 @@ class Store:
         sources: Sequence[Path],
         problems: Sequence[str] | None = None,
         variants: Mapping[str, Sequence[int]] | None = None,
+        methods: Sequence[str] | None = None,
     ) -> list[tuple[list[str], list[str]]]:
         """Copy the cells of the stores in folders ``sources`` that this one lacks, with their
         runs, episodes and evaluations, in one transaction: a study split over machines or
-        sessions, gathered into one store. Only the sources' cells of ``problems`` (all if
-        None) are copied, and of a problem named in ``variants`` (and its corrupted forms,
-        ``maze+inverted@1``) only those variants' (a study's cells reused by another).
+        sessions, gathered into one store. Only the sources' cells of ``problems`` and
+        ``methods`` (all if None) are copied, and of a problem named in ``variants`` (and its
+        corrupted forms, ``maze+inverted@1``) only those variants' (a study's cells reused by
+        another, or all but the cells of a method to rerun).
         Returns, per source, the names of the cells copied and of those already here.
         Refused, with nothing written, when two of the stores hold a chosen cell of the same
         problem, variant, method and preset from another configuration, seeds or episodes
@@ -446,7 +453,7 @@ class Store:
         its evaluations): the same key from another machine type may hold other bits
         (``docs/guarantees.md``). A source migrated from schema 1 makes this store one for
         reading too (its cell keys describe the old code)."""
-        chosen = selection(problems, variants)
+        chosen = selection(problems, variants, methods)
         names = [f"source_{i}" for i in range(len(sources))]
         migrated = False
         for source in sources:
