@@ -21,18 +21,24 @@ import numpy as np
 
 from dtguided.algos import configure, train
 from dtguided.algos.dqn import q_values
+from dtguided.algos.methods.dqn import DQN
 from dtguided.guidance.schedules import constant, linear
 from dtguided.problems import get_problem
 
 
 def method_of(spec: str, problem):
-    """``name`` or ``name:w=V`` (w held at V) or ``name:decay=N`` (linear over N steps)."""
+    """``name`` or ``name:w=V`` (w held at V) or ``name:decay=N`` (linear over N steps), of a
+    method that learns with DQN's learner (its Q-network and replay buffer)."""
     name, _, change = spec.partition(":")
     method = configure(name, problem, "paper")
+    if not isinstance(method, DQN):
+        raise SystemExit(f"{name}: not a DQN method (its learner has no Q-network to inspect)")
     if change.startswith("w="):
         return replace(method, schedule=constant(float(change[2:])))
     if change.startswith("decay="):
         return replace(method, schedule=linear(int(change[6:])))
+    if change:
+        raise SystemExit(f"{spec}: expected NAME, NAME:w=V or NAME:decay=N")
     return method
 
 

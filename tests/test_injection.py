@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from dtguided.algos import configure, train
+from dtguided.algos.acting import Agent
 from dtguided.algos.methods.hurl_ppo import mixing, reshaped_reward
 from dtguided.algos.methods.jsrl_ppo import guide_steps
 from dtguided.algos.methods.mask_ppo import MASKED_LOGIT, mask_term
@@ -20,6 +21,7 @@ from dtguided.algos.networks import actor_logits, init_actor_critic
 from dtguided.algos.ppo import prior_kl
 from dtguided.algos.train import env_step, init_runs, iteration, stack_runs
 from dtguided.envs.maze import MOVES, Maze, generate_maze
+from dtguided.experiments.artifacts import policy_of
 from dtguided.guidance.heuristic import state_value, value_scale
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import constant
@@ -94,6 +96,24 @@ def test_jsrls_horizon_is_each_runs_episode_cap_unless_set():
     assert int(replace(method, horizon=40).start_adaptation(jnp.int32(250))) == 40
     with pytest.raises(ValueError, match="horizon must be >= 1"):
         replace(method, horizon=0)
+
+
+def test_a_saved_jsrl_agent_hands_over_at_its_runs_episode_cap():
+    """Acting apart at the start of training (w = 1) on the 5x5 maze (cap 250): the guide
+    acts through step 249, the network from step 250, as in the run."""
+    problem = get_problem("maze")
+    method = configure("jsrl-ppo", problem)
+    env = problem.env((5,))
+    env_params = problem.params(env, 5, 0)
+    belief = method.utility.run_belief(env_params, 0)
+    params = init_actor_critic(0, 2, 4)
+    agent = Agent(
+        policy_of(problem, method, "paper", None), env, env_params, params, 0, 0, 0, belief
+    )
+    obs = env.reset(jax.random.key(0), env_params)[0]
+    guided = method.prior.log_prob(method.utility(belief, obs, env_params))
+    np.testing.assert_allclose(agent.logits(obs, 249), guided, rtol=1e-6)
+    np.testing.assert_allclose(agent.logits(obs, 250), actor_logits(params, obs), rtol=1e-6)
 
 
 @pytest.mark.slow

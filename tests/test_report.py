@@ -125,7 +125,8 @@ def test_each_method_is_paired_with_its_own_baseline(tmp_path):
         sections = build(store, tmp_path)
     maze = next(s for s in sections if s.title.startswith("Maze"))
     phases = next(t for t in maze.tables if t.caption.startswith("Early and final"))
-    assert phases.header[3] == "- baseline" and "(PPO's, DQN's)" in phases.caption
+    assert phases.header[3] == "- baseline"
+    assert "each method's baseline's (PPO's, DQN's)" in phases.caption
     differences = {row[1]: row[3].split(" [")[0] for row in phases.rows}
     assert differences == {
         "DT": "-",

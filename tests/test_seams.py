@@ -308,6 +308,25 @@ def test_registrations_are_checked():
     with pytest.raises(ValueError, match="must define its 'configure'"):
         register_method(Unconfigured)
 
+    @dataclass(frozen=True)
+    class OldAdaptation(Method):
+        name = "old-adaptation"
+        label = "Old adaptation"
+        ppo: PPOConfig = field(default_factory=PPOConfig)
+
+        def decide(self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation):
+            raise AssertionError("never called")
+
+        def start_adaptation(self):  # written before the run's episode cap was passed
+            return ()
+
+        @classmethod
+        def configure(cls, problem, preset):
+            return cls()
+
+    with pytest.raises(ValueError, match=r"start_adaptation takes \(self, episode_cap\)"):
+        register_method(OldAdaptation)
+
 
 def test_the_grid_resolves_default_variants_and_refuses_methods_with_no_cell():
     from dtguided.experiments.grid import GridSpec

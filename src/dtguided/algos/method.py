@@ -133,8 +133,8 @@ class Method:
     summary: ClassVar[str] = ""
     learns: ClassVar[bool] = True
     #: The method without the utility that it is compared with (the report's paired
-    #: differences): the learner it builds on; None for one that learns nothing.
-    baseline: ClassVar[str | None] = "ppo"
+    #: differences): the learner it builds on (a method that does not learn has none).
+    baseline: ClassVar[str] = "ppo"
     ppo: PPOConfig
     #: The utility the training loop evaluates at every step (None: it needs none).
     utility: Utility | None = None
@@ -180,13 +180,13 @@ class Method:
         agent acting apart."""
         raise NotImplementedError
 
-    def start_adaptation(self, episode_cap: jax.Array) -> Any:
+    def start_adaptation(self, episode_cap: int | jax.Array) -> Any:
         """One run's adaptation state before its first step (a pytree; ``()``: none), given
         the most steps its episodes can take."""
         del episode_cap
         return ()
 
-    def acting_adaptation(self, episode_cap) -> Any:
+    def acting_adaptation(self, episode_cap: int | jax.Array) -> Any:
         """The adaptation state of a saved agent acting apart from training, which has no run
         to adapt from: by default ``()``, which a method reads as "the schedule's w at the
         clock"."""
@@ -278,7 +278,8 @@ def _plain(value: Any) -> Any:
 
 
 _METHODS: dict[str, type[Method]] = {}
-#: What :meth:`Method.decide` takes, checked at registration (plugins written for fewer).
+#: What the roles whose arguments grew take, checked at registration (plugins written for
+#: fewer).
 DECIDE_ARGUMENTS = (
     "self",
     "params",
@@ -314,12 +315,17 @@ def register_method(method: type[Method]) -> type[Method]:
         owners = (k for k in method.__mro__ if issubclass(k, Method) and k is not Method)
         if not any(role in owner.__dict__ for owner in owners):
             raise ValueError(f"method {shown!r} must define its {role!r}")
-    decide = inspect.signature(method.decide).parameters.values()
-    if len(decide) < len(DECIDE_ARGUMENTS) and not any(p.kind is p.VAR_POSITIONAL for p in decide):
-        raise ValueError(
-            f"method {shown!r}: decide takes ({', '.join(DECIDE_ARGUMENTS)}); an older "
-            "plugin needs the new arguments added (docs/architecture.md)"
-        )
+    for role, arguments in (
+        ("decide", DECIDE_ARGUMENTS),
+        ("start_adaptation", ("self", "episode_cap")),
+        ("acting_adaptation", ("self", "episode_cap")),
+    ):
+        given = inspect.signature(getattr(method, role)).parameters.values()
+        if len(given) < len(arguments) and not any(p.kind is p.VAR_POSITIONAL for p in given):
+            raise ValueError(
+                f"method {shown!r}: {role} takes ({', '.join(arguments)}); an older plugin "
+                "needs the new arguments added (docs/architecture.md)"
+            )
     if method.name in _METHODS and _METHODS[method.name] is not method:
         raise ValueError(f"a method named {method.name!r} is already registered")
     _METHODS[method.name] = method

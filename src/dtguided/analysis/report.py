@@ -223,10 +223,12 @@ def _phases_table(
                 else:
                     row.append("-")
             rows.append(row)
-    references = sorted({method_baseline(m) for m in methods} - {None}, key=method_order)
-    references = references or [paper_values.BASELINE]
+    paired = {b for m in methods if (b := method_baseline(m)) not in (None, m)}
+    references = sorted(paired, key=method_order) or [paper_values.BASELINE]
     labels = [f"{method_label(r)}'s" for r in references]
-    whose = labels[0] if len(labels) == 1 else "its baseline's (" + ", ".join(labels) + ")"
+    whose = (
+        labels[0] if len(labels) == 1 else "each method's baseline's (" + ", ".join(labels) + ")"
+    )
     column = f"- {method_label(references[0])}" if len(labels) == 1 else "- baseline"
     header = [_row_header(cells, problem), "method"]
     for label, _, _ in PHASES:

@@ -47,10 +47,12 @@ def method_label(name: str) -> str:
 
 
 def method_baseline(name: str) -> str | None:
-    """The method the report pairs it with (:attr:`Method.baseline`); PPO where it is not
-    registered here."""
+    """The method the report pairs it with (:attr:`Method.baseline`; none for a method that
+    does not learn); PPO where it is not registered here."""
     method = _method(name)
-    return paper_values.BASELINE if method is None else method.baseline
+    if method is None:
+        return paper_values.BASELINE
+    return method.baseline if method.learns else None
 
 
 def method_colour(name: str) -> str:

@@ -36,7 +36,6 @@ class DT(Method):
     hatch = "|"
     summary = "the decision-theory agent alone: acts from p_DT = softmax(U/T), never learns"
     learns = False
-    baseline = None
 
     utility: Utility
     prior: Prior = field(default_factory=Prior)
