@@ -111,8 +111,11 @@ def test_report_is_the_same_each_time(tiny_grid, tmp_path):
 @pytest.mark.slow
 def test_rerun_skips_finished_cells(tiny_grid):
     before = _stored(tiny_grid)
-    result = _reproduce(tiny_grid)
+    report = (tiny_grid / "report.md").read_bytes()
+    result = _reproduce(tiny_grid, "--no-report")
     assert result.returncode == 0
+    assert "'dtguided report" in result.stdout
+    assert (tiny_grid / "report.md").read_bytes() == report  # untouched
     assert result.stdout.count("already stored") == 9 and "stored: " not in result.stdout.replace(
         "already stored: ", ""
     )
@@ -147,13 +150,13 @@ def test_resume_after_sigkills_gives_the_uninterrupted_rows(tiny_grid, tmp_path)
         rows = len(_stored(out))
         assert seen < rows < total and rows % 40 == 0  # only whole cells are ever visible
         seen = rows
-    assert _reproduce(out).returncode == 0
+    assert _reproduce(out, "--no-report").returncode == 0
     pd.testing.assert_frame_equal(_stored(out), _stored(tiny_grid))
 
 
 @pytest.mark.slow
 def test_process_executor_gives_the_local_numbers(tiny_grid, tmp_path):
-    result = _reproduce(tmp_path, "--executor", "process", "--workers", "2")
+    result = _reproduce(tmp_path, "--executor", "process", "--workers", "2", "--no-report")
     assert result.returncode == 0, result.stderr
     pd.testing.assert_frame_equal(_stored(tmp_path), _stored(tiny_grid))
 

@@ -132,7 +132,16 @@ def test_grid_on_a_cluster_address_gives_the_local_numbers(local_numbers, tmp_pa
     env = _token_env()
     with ray_head(env) as address:
         subprocess.run(
-            [*cli, "--executor", "ray", "--address", address, "--out", str(tmp_path / "cluster")],
+            [
+                *cli,
+                "--executor",
+                "ray",
+                "--address",
+                address,
+                "--no-report",
+                "--out",
+                str(tmp_path / "cluster"),
+            ],
             check=True,
             capture_output=True,
             env=env,

@@ -173,6 +173,7 @@ def test_a_plugin_problem_and_method_run_in_the_grid_and_the_report(tmp_path):
         "process",
         "--workers",
         "2",
+        "--no-report",
         "--out",
         str(tmp_path / "pooled"),
     )

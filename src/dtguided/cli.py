@@ -342,6 +342,13 @@ def _add_reproduce(commands) -> None:
         help="do not keep the runs' networks in DIR/agents/ (about 37 kB per run of a 64x64 "
         "MLP and checkpoint)",
     )
+    reproduce.add_argument(
+        "--no-report",
+        dest="report",
+        action="store_false",
+        help="store the cells only, without the figures and report (a study run a cell at a "
+        "time: 'dtguided report DIR' writes them once it is complete)",
+    )
     _add_executor_options(reproduce)
     reproduce.add_argument(
         "--out", type=Path, default=Path("results"), metavar="DIR", help="(default ./results)"
@@ -916,6 +923,9 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
         return 1
     finally:
         bars.close()
+    if not args.report:
+        print(f"stored the cells in {args.out}; 'dtguided report {args.out}' writes the report")
+        return 0
     paths = write_report(args.out)
     print(f"wrote {', '.join(str(p) for p in paths)} and the figures in {args.out}")
     return 0
