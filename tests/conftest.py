@@ -14,6 +14,14 @@ import pytest
 
 from dtguided.cache import JAX_CACHE_VARIABLE, compilation_cache
 from dtguided.envs.maze import MOVES, MazeParams
+from dtguided.experiments.executors import single_threaded
+
+# Every process of the suite (pytest's workers, the grid's pool and Ray workers, the command)
+# runs XLA as the pool's workers do, single-threaded: one program compiled by any of them is
+# in the shared cache for all (XLA's flags are part of its key), and the two pytest workers do
+# not oversubscribe the two cores. The bitwise reference records were made multi-threaded, so
+# test_reference checks that threading changes no bits.
+os.environ["XLA_FLAGS"] = single_threaded(os.environ.get("XLA_FLAGS", ""))
 
 
 def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:

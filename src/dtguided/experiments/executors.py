@@ -34,6 +34,12 @@ Progress = Callable[[str, int, int], None] | None
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
+def single_threaded(flags: str) -> str:
+    """``XLA_FLAGS`` ``flags`` with single-threaded XLA, added only where missing: XLA puts
+    its flags into the compilation cache's key, so the same flags, the same programs."""
+    return flags if SINGLE_THREAD_XLA in flags else f"{flags} {SINGLE_THREAD_XLA}".strip()
+
+
 class Executor(Protocol):
     def run(self, jobs: Sequence[Job], progress: Progress) -> Iterator[list[CellData]]:
         """Yield each job's finished cells as soon as that job completes (any order)."""
@@ -73,7 +79,7 @@ def pin_worker(cores: list[int], counter, messages) -> None:
         counter.value += 1
     if cores and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cores[index % len(cores)]})
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SINGLE_THREAD_XLA}".strip()
+    os.environ["XLA_FLAGS"] = single_threaded(os.environ.get("XLA_FLAGS", ""))
 
 
 def _run_in_worker(job: Job) -> list[CellData]:
