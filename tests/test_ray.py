@@ -26,8 +26,9 @@ from dtguided.experiments.store import Store  # noqa: E402
 pytestmark = pytest.mark.slow  # Ray starts its own processes
 #: The ``ray`` command of this interpreter's environment (it need not be on PATH).
 RAY_CLI = str(Path(sys.executable).with_name("ray"))
+#: The tiny grid's cells of test_grid.py, less DT-guided PPO: the same programs, compiled once.
 SPEC = GridSpec(
-    seeds=(0, 1), episodes=10, problems={"cartpole": (None,), "maze": (3, 4)}, methods=("dt", "ppo")
+    seeds=(0, 1), episodes=20, problems={"cartpole": (None,), "maze": (3, 4)}, methods=("dt", "ppo")
 )
 
 
@@ -127,7 +128,7 @@ def local_numbers(tmp_path_factory) -> pd.DataFrame:
 def test_grid_on_a_cluster_address_gives_the_local_numbers(local_numbers, tmp_path):
     """A Ray 'cluster' started with ``ray start --head``, joined by address from the CLI
     (the command's options are :data:`SPEC`'s)."""
-    tiny = ["--seeds", "2", "--episodes", "10", "--sizes", "3,4", "--agents", "dt,ppo"]
+    tiny = ["--seeds", "2", "--episodes", "20", "--sizes", "3,4", "--agents", "dt,ppo"]
     cli = [sys.executable, "-m", "dtguided.cli", "reproduce", *tiny]
     env = _token_env()
     with ray_head(env) as address:
