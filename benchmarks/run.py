@@ -16,6 +16,7 @@ from pathlib import Path
 
 import jax
 
+from dtguided.algos.dqn import DQNConfig
 from dtguided.algos.method import Runs, configure
 from dtguided.algos.train import compile_iteration, init_runs, stack_runs
 from dtguided.experiments.executors import available_cores
@@ -54,12 +55,17 @@ def compiled_iteration(setting: Setting, kind: str, params: list) -> tuple:
 class Program:
     """Compiled iterations of one method over ``seeds`` runs, ready to be timed."""
 
-    def __init__(self, setting: Setting, kind: str, seeds: int) -> None:
+    def __init__(self, setting: Setting, kind: str, seeds: int, warm_steps: int = 0) -> None:
+        """``warm_steps``: environment steps run before any timing (DQN's ``learning_starts``,
+        before which an iteration takes no gradient step); at least one iteration."""
         self.compiled, self.compile_s, state, self.params = compiled_iteration(
             setting, kind, setting.params(seeds)
         )
-        self.state = jax.block_until_ready(self.compiled(state, self.params))
-        self.steps_per_iteration = configure(kind, setting.problem).rollout_steps * seeds
+        rollout = configure(kind, setting.problem).rollout_steps
+        for _ in range(max(1, -(-warm_steps // rollout))):
+            state = self.compiled(state, self.params)
+        self.state = jax.block_until_ready(state)
+        self.steps_per_iteration = rollout * seeds
 
     def rates(self, seconds: float, iterations: int) -> tuple[float, float]:
         """Env steps/s of ``iterations`` that took ``seconds``: compile excluded, included."""
@@ -172,7 +178,6 @@ class SB3DQNProgram:
         import torch
         from stable_baselines3 import DQN
 
-        from dtguided.algos.dqn import DQNConfig
         from dtguided.integrations.sb3 import sb3_dqn_arguments
 
         torch.set_num_threads(1)
@@ -257,9 +262,10 @@ def machine() -> str:
 def dqn_rows(cart: Setting, seeds: int, iterations: int, repeats: int, note) -> None:
     """The engine DQN at 1 and ``seeds`` seeds against SB3's DQN, and DT-guided DQN's time over
     DQN's, each set timed in turn."""
+    warm = DQNConfig().learning_starts  # time gradient steps too, as SB3's side does
     one, many, sb3 = (
-        Program(cart, "dqn", 1),
-        Program(cart, "dqn", seeds),
+        Program(cart, "dqn", 1, warm),
+        Program(cart, "dqn", seeds, warm),
         sb3_program(SB3DQNProgram),
     )
     timed = [one, many] if sb3 is None else [one, many, sb3]
@@ -280,7 +286,9 @@ def dqn_rows(cart: Setting, seeds: int, iterations: int, repeats: int, note) -> 
         note("ratio engine DQN 1 seed / SB3 DQN", f"{one_rate / sb3_rate:.1f}x")
         note(f"ratio engine DQN {seeds} seeds / SB3 DQN", f"{many_rate / sb3_rate:.1f}x")
     plain, guided = interleaved(
-        [Program(cart, "dqn", seeds), Program(cart, "dt-dqn", seeds)], iterations, 2 * repeats
+        [Program(cart, "dqn", seeds, warm), Program(cart, "dt-dqn", seeds, warm)],
+        iterations,
+        2 * repeats,
     )
     note(
         f"DT-guided DQN time / DQN time, cart pole, {seeds} seeds (interleaved)",
