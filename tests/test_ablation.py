@@ -51,10 +51,10 @@ def test_the_summary_on_known_runs(tmp_path):
 
 @pytest.mark.slow
 def test_a_setting_trains_once_and_resumes(tmp_path):
-    setting = Setting("softmax", 2.0, 2_500)
-    path = ablation.run("cartpole", setting.name, guided("cartpole", setting), 2, 3, tmp_path)
+    setting = Setting("softmax", 0.5, 10_000)  # the paper's: the tiny grid's program
+    path = ablation.run("cartpole", setting.name, guided("cartpole", setting), 2, 20, tmp_path)
     with np.load(path) as runs:
-        assert runs["returns"].shape == (2, 3) and runs["guidance_weights"].max() <= 1.0
+        assert runs["returns"].shape == (2, 20) and runs["guidance_weights"].max() <= 1.0
     stamp = path.stat().st_mtime_ns
-    assert ablation.run("cartpole", setting.name, None, 2, 3, tmp_path) == path  # not retrained
+    assert ablation.run("cartpole", setting.name, None, 2, 20, tmp_path) == path  # not retrained
     assert path.stat().st_mtime_ns == stamp and not list(tmp_path.glob("*.partial.npz"))

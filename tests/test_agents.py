@@ -219,7 +219,8 @@ def test_a_folder_without_agents_exits_2(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_train_evaluate_render_from_the_command_line(tmp_path, capsys):
-    """The issue's own command, small: train --out, evaluate into the store, render a GIF."""
+    """The issue's own command, small: train --out, evaluate into the store, render a GIF
+    (:data:`JOB`'s cell: its program is compiled once)."""
     out = tmp_path / "runs"
     train_args = [
         "train",
@@ -232,9 +233,9 @@ def test_train_evaluate_render_from_the_command_line(tmp_path, capsys):
         "--seeds",
         "2",
         "--episodes",
-        "4",
+        "6",
         "--checkpoints",
-        "2",
+        "3",
         "--out",
         str(out),
     ]
@@ -243,17 +244,17 @@ def test_train_evaluate_render_from_the_command_line(tmp_path, capsys):
     assert main(["evaluate", str(out), "--episodes", "3"]) == 0
     assert (
         main(
-            ["evaluate", str(out), "--episodes", "3", "--checkpoint", "2", "--guidance-weight", "0"]
+            ["evaluate", str(out), "--episodes", "3", "--checkpoint", "3", "--guidance-weight", "0"]
         )
         == 0
     )
     text = capsys.readouterr().out
-    assert "dt-ppo on maze 3 (paper), episode 4, 2 runs:" in text
-    assert "dt-ppo on maze 3 (paper), episode 2, 2 runs:" in text
+    assert "dt-ppo on maze 3 (paper), episode 6, 2 runs:" in text
+    assert "dt-ppo on maze 3 (paper), episode 3, 2 runs:" in text
     with Store(out, read_only=True) as store:
         assert len(store.cells()) == 1
         evaluations = store.evaluations()
-    assert len(evaluations) == 12 and set(evaluations.checkpoint) == {2, 4}
+    assert len(evaluations) == 12 and set(evaluations.checkpoint) == {3, 6}
     gif = tmp_path / "maze.gif"
     assert main(["render", str(out), "--run", "1", "--out", str(gif)]) == 0
     steps = int(capsys.readouterr().out.split(": ")[1].split(" steps")[0])
@@ -263,7 +264,7 @@ def test_train_evaluate_render_from_the_command_line(tmp_path, capsys):
     assert exit_info.value.code == 2
     (saved,) = find_agents(out)
     assert saved.seeds == (0, 1)
-    agent = dtguided.load_agent(out, seed=1, checkpoint=2)
+    agent = dtguided.load_agent(out, seed=1, checkpoint=3)
     assert agent.seed == 1 and agent.act(np.array([0, 0]), jax.random.key(0)) in range(4)
 
 

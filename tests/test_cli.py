@@ -100,7 +100,7 @@ def test_train_writes_episodes_and_run(tmp_path):
             "--seeds",
             "2",
             "--episodes",
-            "5",
+            "6",
             "--out",
             str(out),
         ],
@@ -108,16 +108,16 @@ def test_train_writes_episodes_and_run(tmp_path):
         text=True,
         check=True,
     )
-    assert "first 5 episodes" in result.stdout
+    assert "first 6 episodes" in result.stdout
     rows = list(csv.DictReader((out / "episodes.csv").open()))
-    assert len(rows) == 10 and {r["seed"] for r in rows} == {"0", "1"}
+    assert len(rows) == 12 and {r["seed"] for r in rows} == {"0", "1"}
     info = json.loads((out / "run.json").read_text())
     assert info["method"] == "dt-ppo" and info["variant"] == 3 and info["seeds"] == [0, 1]
     assert info["problem"] == "maze" and info["config"]["utility"] == "maze-euclidean"
     for seed, steps in zip((0, 1), info["env_steps"], strict=True):
         lengths = [int(r["length"]) for r in rows if r["seed"] == str(seed)]
         ends = [int(r["end_step"]) for r in rows if r["seed"] == str(seed)]
-        assert ends == [sum(lengths[: i + 1]) for i in range(5)] and ends[-1] == steps
+        assert ends == [sum(lengths[: i + 1]) for i in range(6)] and ends[-1] == steps
         returns = [float(r["return"]) for r in rows if r["seed"] == str(seed)]
         for length, ret in zip(lengths, returns, strict=True):  # the maze's reward, by hand
             reached = length < 90
@@ -193,7 +193,8 @@ def test_perfect_mazes_take_the_mazes_flag_and_are_perfect(tmp_path):
     from dtguided.experiments.store import Store
 
     args = ["train", "--env", "perfect-maze", "--maze-size", "4", "--agent", "ppo", "--seeds"]
-    assert main([*args, "2", "--episodes", "1", "--out", str(tmp_path)]) == 0
+    # 4 runs of 20 episodes: the tiny grid's maze program (maze and perfect-maze share it)
+    assert main([*args, "4", "--episodes", "20", "--out", str(tmp_path)]) == 0
     with Store(tmp_path, read_only=True) as store:
         assert store.cells()["problem"].tolist() == ["perfect-maze"]
     (agents,) = find_agents(tmp_path)

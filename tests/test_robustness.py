@@ -178,8 +178,8 @@ def test_a_corrupted_problems_cell_is_train_with_the_corrupted_utility():
     maze, wrong = get_problem("maze"), get_problem("maze+inverted@1")
     method = configure("dt-ppo-adaptive", maze)
     by_option = replace(method, utility=maze.utility_named(f"{method.utility.name}/inverted@1"))
-    seeds = (0, 1, 2)
-    grid = train(wrong.runs(configure("dt-ppo-adaptive", wrong), seeds, 4, (3,)))
-    option = train(maze.runs(by_option, seeds, 4, (3,)))
+    seeds = (0, 1)  # the tiny robustness grid's runs: its program, compiled once
+    grid = train(wrong.runs(configure("dt-ppo-adaptive", wrong), seeds, 3, (3,)))
+    option = train(maze.runs(by_option, seeds, 3, (3,)))
     np.testing.assert_array_equal(grid.returns, option.returns)
     np.testing.assert_array_equal(grid.guidance_weights, option.guidance_weights)

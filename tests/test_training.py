@@ -59,8 +59,8 @@ def test_dt_agent_on_cartpole_sits_near_the_paper():
 
 @pytest.mark.slow
 def test_same_seed_same_numbers():
-    a = train(paper_runs("cartpole", "dt-ppo", [3, 4], 30))
-    b = train(paper_runs("cartpole", "dt-ppo", [3, 4], 30))
+    a = train(paper_runs("cartpole", "dt-ppo", [1, 5, 9], 30))
+    b = train(paper_runs("cartpole", "dt-ppo", [1, 5, 9], 30))
     for field in ("returns", "lengths", "guidance_weights", "end_steps"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
 
