@@ -310,13 +310,9 @@ def test_registrations_are_checked():
         register_method(Unconfigured)
 
     @dataclass(frozen=True)
-    class OldAdaptation(Method):
+    class OldAdaptation(Unconfigured):
         name = "old-adaptation"
         label = "Old adaptation"
-        ppo: PPOConfig = field(default_factory=PPOConfig)
-
-        def decide(self, params, obs, utilities, env_steps, minibatches, episode_step, adaptation):
-            raise AssertionError("never called")
 
         def start_adaptation(self):  # written before the run's episode cap was passed
             return ()
