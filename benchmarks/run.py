@@ -385,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
             f"DT-guided PPO time / PPO time, {label}, {seeds_main} seeds (interleaved)",
             f"{guided / plain:.3f}",
         )
-    for seeds in (1,) if tiny else (1, 10, 100, 1000):
+    # Tiny: the programs compiled above again (from the cache), as only the rows are checked.
+    for seeds in (seeds_main,) if tiny else (1, 10, 100, 1000):
         rate = engine_rate(cart, "dt-ppo", seeds, 1, 1 if tiny or seeds == 1000 else repeats)
         note(
             f"scaling, DT-guided PPO, {seeds} seeds",
@@ -397,9 +398,10 @@ def main(argv: list[str] | None = None) -> int:
         seconds = compiled_iteration(cart, kind, cart.params(seeds_main))[1]
         note(f"compile, {kind} iteration, cart pole, {seeds_main} seeds", f"{seconds:.1f} s")
     sizes = (3, 4) if tiny else maze.problem.variants.grid
-    together, apart = maze_compiles("ppo", seeds_main, sizes)
+    kind = "dt" if tiny else "ppo"  # tiny: the cheapest program to compile, three times
+    together, apart = maze_compiles(kind, seeds_main, sizes)
     note(
-        f"compile, PPO, mazes m = {min(sizes)}..{max(sizes)} x {seeds_main} seeds",
+        f"compile, {kind} iteration, mazes m = {min(sizes)}..{max(sizes)} x {seeds_main} seeds",
         f"{together:.1f} s for one program of all sizes (how a grid job runs them); "
         f"{apart:.1f} s for one program per size",
     )

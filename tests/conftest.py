@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dtguided.algos.train import MIN_BATCH_VARIABLE
 from dtguided.cache import JAX_CACHE_VARIABLE, compilation_cache
 from dtguided.envs.maze import MOVES, MazeParams
 from dtguided.experiments.executors import single_threaded
@@ -22,6 +23,10 @@ from dtguided.experiments.executors import single_threaded
 # not oversubscribe the two cores. The bitwise reference records were made multi-threaded, so
 # test_reference checks that threading changes no bits.
 os.environ["XLA_FLAGS"] = single_threaded(os.environ.get("XLA_FLAGS", ""))
+# No compaction of finished runs (the suite's batches are under 64 runs): one program per test
+# instead of one per batch size. test_reference, whose records were made with compaction, sets
+# the default floor back.
+os.environ[MIN_BATCH_VARIABLE] = "64"
 
 
 def bfs(openings: np.ndarray, start=(0, 0)) -> dict[tuple[int, int], list[int]]:

@@ -47,10 +47,10 @@ def test_tiny_benchmark_lists_every_row(tiny_rows):
         "engine DQN, cart pole, 1 seed",
         "engine DQN, cart pole, 4 seeds",
         "DT-guided DQN time / DQN time, cart pole, 4 seeds (interleaved)",
-        "scaling, DT-guided PPO, 1 seeds",
+        "scaling, DT-guided PPO, 4 seeds",
         "compile, dt iteration, cart pole, 4 seeds",
         "compile, ppo iteration, cart pole, 4 seeds",
-        "compile, PPO, mazes m = 3..4 x 4 seeds",
+        "compile, dt iteration, mazes m = 3..4 x 4 seeds",
         "reduced paper grid (1 seeds x 3 episodes, m = 3..3, the paper's methods)",
         "peak memory (RSS)",
     ]
@@ -70,13 +70,15 @@ def test_tiny_benchmark_rates_are_steps_over_seconds(tiny_rows):
             tiny_rows["engine PPO, cart pole, 1 seed"],
         ).groups()
     )
-    # steps / seconds and steps / (seconds + compile): their gap is the compile time.
-    assert 2048 / with_compile - 2048 / rate == pytest.approx(compile_s, abs=0.06)
+    # steps / seconds and steps / (seconds + compile): their gap is the compile time, up to the
+    # rounding of the printed numbers (rates to whole steps/s, the compile to 0.1 s).
+    rounding = 0.05 + 2048 * 0.5 / with_compile**2 + 2048 * 0.5 / rate**2
+    assert 2048 / with_compile - 2048 / rate == pytest.approx(compile_s, abs=rounding)
     rate, ms_per_seed_iteration = (
         _number(x)
         for x in re.match(
             rf"{NUMBER} steps/s, {NUMBER} ms per seed-iteration",
-            tiny_rows["scaling, DT-guided PPO, 1 seeds"],
+            tiny_rows["scaling, DT-guided PPO, 4 seeds"],
         ).groups()
     )
     assert 2048 / rate * 1e3 == pytest.approx(ms_per_seed_iteration, abs=0.06, rel=1e-3)

@@ -28,6 +28,7 @@ import pandas as pd
 import pytest
 
 from dtguided.algos import configure, train
+from dtguided.algos.train import MIN_BATCH, MIN_BATCH_VARIABLE
 from dtguided.experiments.grid import GridSpec, run_grid
 from dtguided.experiments.store import Store
 from dtguided.problems import get_problem
@@ -64,6 +65,12 @@ def host_isa() -> str | None:
 
 #: The records' file suffix for each instruction set they were made on.
 RECORDED = {"avx512": "", "avx2": "-avx2"}
+
+
+@pytest.fixture(autouse=True)
+def compaction_as_recorded(monkeypatch):
+    """The records were made with the default compaction floor (the suite sets another)."""
+    monkeypatch.setenv(MIN_BATCH_VARIABLE, str(MIN_BATCH))
 
 
 def _reference(preset: str) -> pd.DataFrame:

@@ -6,11 +6,15 @@ values (Fig. 2) are about 22 (PPO) and 49 (DT-guided PPO) at the first episode o
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 from conftest import paper_runs
 
-from dtguided.algos import DTGuidedPPO, Runs, get_method, train
+from dtguided import cli
+from dtguided.algos import DT, DTGuidedPPO, Runs, get_method, train
+from dtguided.algos.train import MIN_BATCH_VARIABLE, _batch_size, compile_iteration, min_batch
 from dtguided.analysis.statistics import phase_means
 from dtguided.envs import Maze
 from dtguided.problems import maze_utility
@@ -81,6 +85,46 @@ def test_maze_sizes_share_one_program_without_changing_runs():
     alone = train(Runs(Maze(3), method, [0], [Maze(3).params(3, 0)], 10))
     np.testing.assert_array_equal(mixed.lengths[0], alone.lengths[0])
     assert mixed.lengths[1].max() <= 10 * 36
+
+
+def test_the_compaction_floor_and_its_variable(monkeypatch):
+    assert [_batch_size(n, 4) for n in (1, 3, 4, 5, 9, 33)] == [4, 4, 4, 8, 16, 64]
+    assert _batch_size(5, 64) == 64
+    monkeypatch.setenv(MIN_BATCH_VARIABLE, "8")
+    assert min_batch() == 8
+    for bad in ("0", "-2", "four", ""):
+        monkeypatch.setenv(MIN_BATCH_VARIABLE, bad)
+        with pytest.raises(ValueError, match=MIN_BATCH_VARIABLE):
+            min_batch()
+    assert cli.main(["list"]) == 2
+    monkeypatch.delenv(MIN_BATCH_VARIABLE)
+    assert min_batch() == 4
+
+
+@pytest.mark.slow
+def test_compaction_drops_finished_runs_and_changes_none_of_their_records(monkeypatch):
+    # The DT agent on four 3x3 mazes and two 8x8 ones: the 3x3 runs finish first, and with the
+    # default floor the batch of 6 is compacted to the 4 runs (2 active, 2 finished as padding).
+    env = Maze(8)
+    params = [env.params(3, s) for s in range(4)] + [env.params(8, s) for s in range(2)]
+    runs = Runs(env, DT(maze_utility()), range(6), params, 40)
+    sizes = []
+
+    def recording(env, method, state, env_params):
+        sizes.append(len(state.log.count))
+        return compile_iteration(env, method, state, env_params)
+
+    training = importlib.import_module("dtguided.algos.train")  # the package's train is a function
+    monkeypatch.setattr(training, "compile_iteration", recording)
+    monkeypatch.setenv(MIN_BATCH_VARIABLE, "64")
+    whole = train(runs)
+    assert sizes == [6]
+    sizes.clear()
+    monkeypatch.setenv(MIN_BATCH_VARIABLE, "4")
+    compacted = train(runs)
+    assert sizes == [6, 4]
+    np.testing.assert_array_equal(whole.lengths[:4], compacted.lengths[:4])
+    assert compacted.lengths.shape == (6, 40) and (compacted.lengths > 0).all()  # all finished
 
 
 def test_bad_training_arguments():

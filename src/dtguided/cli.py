@@ -17,7 +17,7 @@ from pathlib import Path
 from dtguided.algos.method import Method, configure, get_method, method_names
 from dtguided.algos.ppo import DISTILLATION_TARGETS
 from dtguided.algos.presets import PRESETS
-from dtguided.algos.train import TrainingError
+from dtguided.algos.train import TrainingError, min_batch
 from dtguided.cache import compilation_cache
 from dtguided.plugins import load_plugins
 from dtguided.problems.problem import Problem, get_problem, problem_names
@@ -1124,6 +1124,11 @@ def _load_plugins(argv: Sequence[str]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        min_batch()
+    except ValueError as error:
+        print(f"dtguided: error: {error}", file=sys.stderr)
+        return 2
     with compilation_cache():
         _load_plugins(argv)
         parser = build_parser()

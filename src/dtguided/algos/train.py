@@ -8,6 +8,7 @@ other seeds share the batch, and how long they train, does not change its number
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -294,10 +295,22 @@ def compile_iteration(env: Env, method: Method, state: RunState, env_params: Any
 #: The batch is compacted (finished runs dropped) when at most half of it is still training,
 #: down to this size: runs that finish early stop costing compute, for log2(runs) recompiles.
 MIN_BATCH = 4
+#: Sets another floor: a large one compiles fewer programs for short runs of a few seeds (the
+#: test suite's), at the price of stepping finished runs. The numbers depend on the batch
+#: sizes (``docs/guarantees.md``), so a run is only repeatable under the same floor.
+MIN_BATCH_VARIABLE = "DTGUIDED_MIN_BATCH"
 
 
-def _batch_size(active: int) -> int:
-    return max(MIN_BATCH, 1 << max(active - 1, 0).bit_length())
+def min_batch() -> int:
+    """The compaction floor: ``DTGUIDED_MIN_BATCH`` if set (a positive integer), else 4."""
+    text = os.environ.get(MIN_BATCH_VARIABLE, str(MIN_BATCH))
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"{MIN_BATCH_VARIABLE} must be a positive integer, not {text!r}")
+    return int(text)
+
+
+def _batch_size(active: int, floor: int) -> int:
+    return max(floor, 1 << max(active - 1, 0).bit_length())
 
 
 def _take(tree: Any, index: np.ndarray) -> Any:
@@ -359,6 +372,7 @@ def train_from(
     episodes (``algos.checkpoints``); keeping them changes no number.
     """
     env, method, seeds, episodes = runs.env, runs.method, runs.seeds, runs.episodes
+    floor = min_batch()
     if method.utility is not None:
         obs, _ = env.reset(jax.random.key(0), runs.env_params[0])
         check_utility(method.utility, obs, runs.env_params[0], env.num_actions)
@@ -386,9 +400,9 @@ def train_from(
         if progress is not None:
             progress(int(counts.min()), episodes)
         active = np.flatnonzero(counts < episodes)
-        if len(active) > 0 and _batch_size(len(active)) < len(slots):
+        if len(active) > 0 and _batch_size(len(active), floor) < len(slots):
             everything = _put(everything, slots, state)
-            size = _batch_size(len(active))
+            size = _batch_size(len(active), floor)
             padding = np.flatnonzero(counts >= episodes)[: size - len(active)]
             slots = np.concatenate([active, padding])
             state, params = _take(everything, slots), _take(all_params, slots)
