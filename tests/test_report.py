@@ -135,3 +135,24 @@ def test_each_method_is_paired_with_its_own_baseline(tmp_path):
         "DQN": "-",
         "DT-guided DQN": "0.40",
     }
+
+
+def test_every_method_has_a_colour_of_its_own():
+    # The figures tell methods apart by colour: any two registered methods at least 0.25 apart
+    # in RGB (KL PPO and DT-guided DQN once shared tab:pink), and no fallback colour of an
+    # unregistered method is a registered one's.
+    from itertools import combinations
+
+    from matplotlib.colors import to_rgb
+
+    from dtguided.algos.method import method_names
+    from dtguided.analysis.results import FALLBACK_COLOURS, method_colour
+
+    colours = {name: np.array(to_rgb(method_colour(name))) for name in method_names()}
+    pairs = combinations(colours, 2)
+    distance = {(a, b): np.linalg.norm(colours[a] - colours[b]) for a, b in pairs}
+    close = [pair for pair, apart in distance.items() if apart < 0.25]
+    assert not close, close
+    registered = {tuple(rgb) for rgb in colours.values()}
+    assert not registered & {to_rgb(colour) for colour in FALLBACK_COLOURS}
+    assert method_colour("not-registered") in FALLBACK_COLOURS

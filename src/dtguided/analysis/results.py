@@ -21,16 +21,8 @@ from dtguided.analysis import paper_values
 from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
 
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
-#: (none is a built-in method's colour).
-FALLBACK_COLOURS = (
-    "tab:pink",
-    "tab:olive",
-    "tab:cyan",
-    "black",
-    "gold",
-    "navy",
-    "lime",
-)
+#: (none is a built-in method's colour: ``tests/test_report.py``).
+FALLBACK_COLOURS = ("navy", "teal", "salmon", "darkkhaki", "chocolate")
 
 
 def _method(name: str) -> type[Method] | None:

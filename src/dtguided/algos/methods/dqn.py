@@ -31,7 +31,7 @@ class DQN(Method):
 
     name = "dqn"
     label = "DQN"
-    colour = "tab:brown"
+    colour = "black"
     hatch = "x"
     summary = "DQN with a replay buffer and target network (rl-zoo's CartPole-v1 settings)"
     has_actor = False

@@ -40,7 +40,7 @@ class DTGuidedDQN(DQN):
 
     name = "dt-dqn"
     label = "DT-guided DQN"
-    colour = "tab:pink"
+    colour = "magenta"
     hatch = "o"
     summary = "DQN whose exploration (or Boltzmann policy) follows p_DT while w decays"
 
@@ -83,7 +83,7 @@ class DTGuidedDQNBoltzmann(DTGuidedDQN):
 
     name = "dt-dqn-boltzmann"
     label = "DT-guided DQN (Boltzmann)"
-    colour = "violet"
+    colour = "lime"
     hatch = "."
     summary = "DQN sampling softmax(Q / tau + w * log p_DT), w decaying"
 
