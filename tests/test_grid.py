@@ -16,6 +16,7 @@ import pytest
 from rliable import library as rly
 from rliable import metrics
 
+from dtguided.algos import configure
 from dtguided.analysis.statistics import (
     bootstrap_mean,
     interquartile_mean,
@@ -344,3 +345,50 @@ def test_plan_starts_the_longest_jobs_first(tmp_path):
     assert names[-1] == "dt on cartpole (paper)"
     costs = {job.name: expected_cost(job) for job in todo}
     assert costs["se-ppo on maze (paper)"] == 2 * costs["ppo on maze (paper)"]
+
+
+def _uniform_episode_length(problem, variant, runs: int = 4, steps: int = 4096) -> float:
+    """Mean episode length of a uniform random policy over ``runs`` x ``steps`` env steps (an
+    episode still running at the end counts as one: an underestimate where episodes are long)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dtguided.algos.networks import stack_runs
+
+    env = problem.env((variant,))
+    params = stack_runs([problem.params(env, variant, seed) for seed in range(runs)])
+
+    def ended(key, env_params):
+        def step(carry, key):
+            state, count = carry
+            act, step_key, reset_key = jax.random.split(key, 3)
+            action = jax.random.randint(act, (), 0, env.num_actions)
+            ts = env.step(step_key, state, action, env_params)
+            done = ts.terminated | ts.truncated
+            fresh = env.reset(reset_key, env_params)[1]
+            state = jax.tree.map(lambda f, s: jnp.where(done, f, s), fresh, ts.state)
+            return (state, count + done), None
+
+        state = env.reset(key, env_params)[1]
+        return jax.lax.scan(step, (state, 0), jax.random.split(key, steps))[0][1]
+
+    counts = jax.jit(jax.vmap(ended))(jax.random.split(jax.random.key(0), runs), params)
+    return runs * steps / (int(counts.sum()) + runs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cell", sorted(BEYOND_EPISODES, key=str))
+def test_each_beyond_cell_gives_ppo_five_updates_or_more(cell):
+    # PPO's first policy is nearly uniform: a run of it takes the cell's episodes times a
+    # uniform policy's mean episode length in steps, and PPO updates once per rollout. Fewer
+    # than five and the cell compares networks that barely trained (Breakout's 100 episodes,
+    # about 10 steps each, ended inside the first rollout: no method but the clone ever updated).
+    from dtguided.problems import get_problem
+
+    name, variant = cell
+    problem = get_problem(name)
+    if problem.missing() is not None:
+        pytest.skip(problem.missing())
+    length = _uniform_episode_length(problem, variant)
+    rollout = configure("ppo", problem, "paper").rollout_steps
+    assert BEYOND_EPISODES[cell] * length >= 5 * rollout, (length, rollout)

@@ -293,8 +293,9 @@ def parse_variants(text: str) -> tuple[int, ...]:
 STUDIES = ("paper", "beyond", "injection", "dqn", "robustness")
 #: The ``beyond`` study's cells and their episodes per run: about 100,000 environment steps for
 #: a run whose episodes all hit the step cap (catch's episodes last 9 steps, whatever the
-#: policy), so that PPO gets the same order of experience on every problem
-#: (``docs/beyond.md``).
+#: policy), so that PPO gets the same order of experience on every problem; Breakout's end when
+#: the ball is lost, about 10 steps for a policy that never hits it, so it has 2,000 episodes
+#: (about ten of PPO's rollouts for such a run) (``docs/beyond.md``).
 BEYOND_EPISODES: dict[tuple[str, int | None], int] = {
     ("doorkey", 5): 400,
     ("doorkey", 8): 150,
@@ -305,7 +306,7 @@ BEYOND_EPISODES: dict[tuple[str, int | None], int] = {
     ("mountaincar", None): 500,
     ("catch", None): 10_000,
     ("fourrooms", None): 200,
-    ("breakout", None): 100,
+    ("breakout", None): 2_000,
 }
 BEYOND_METHODS = ("dt", "ppo", "dt-ppo")
 #: The other ways to inject the utility, beside DT-guided PPO (``docs/methods.md``).
