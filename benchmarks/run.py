@@ -385,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
             f"DT-guided PPO time / PPO time, {label}, {seeds_main} seeds (interleaved)",
             f"{guided / plain:.3f}",
         )
-    # Tiny: the programs compiled above again (from the cache), as only the rows are checked.
+    # Tiny: the shape compiled above for DT-guided PPO / PPO, loaded from the compilation cache
+    # where one is set (the suite sets one): only the rows are checked.
     for seeds in (seeds_main,) if tiny else (1, 10, 100, 1000):
         rate = engine_rate(cart, "dt-ppo", seeds, 1, 1 if tiny or seeds == 1000 else repeats)
         note(
