@@ -12,7 +12,19 @@ from conftest import corridor_maze
 
 from dtguided import cli
 from dtguided.envs.maze import MOVES
-from dtguided.guidance.corruption import Corruption, corrupt, corrupt_values, state_key
+from dtguided.guidance.corruption import (
+    IMPOSSIBLE,
+    STATE_VALUE,
+    Corruption,
+    corrupt,
+    corrupt_values,
+    keeps,
+    parse,
+    state_key,
+)
+from dtguided.guidance.corruption import VALUES as ACTION_VALUES
+from dtguided.guidance.heuristic import state_value
+from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import stateless
 from dtguided.problems import get_problem
 from dtguided.problems.maze import EXIT_UTILITY
@@ -223,3 +235,76 @@ def test_wrong_goal_trains_on_a_maze_and_doorkey_and_is_refused_where_there_is_n
     )
     with pytest.raises(ValueError, match="moves a problem's goal"):
         corrupt(FIXED, Corruption("wrong-goal"))
+
+
+def test_what_a_corruption_keeps_by_rule():
+    """``keeps``: by hand, per corruption and what a method reads of its utility."""
+    table = {
+        "inverted@1": {IMPOSSIBLE},
+        "inverted@0.75": {IMPOSSIBLE},
+        "inverted@0.5": set(),  # flat: no impossible action is marked any more
+        "shuffled@0.5": {STATE_VALUE},
+        "shuffled@1": {STATE_VALUE},
+        "noisy@0.5": set(),
+        "wrong-goal@1": {IMPOSSIBLE},
+        "noisy@0": {ACTION_VALUES, STATE_VALUE, IMPOSSIBLE},  # level 0: the true utility
+    }
+    for corruption, kept in table.items():
+        for reading in (ACTION_VALUES, STATE_VALUE, IMPOSSIBLE):
+            assert keeps(parse(corruption), reading) == (reading in kept), (corruption, reading)
+
+
+def _on_every_cell(utility, params, seed):
+    """The utility's values at every cell of the maze, ``[cells, actions]``, for a run of
+    ``seed`` (its corruption's and its wrong goal's draws)."""
+    size = int(params.size)
+    cells = jnp.array([(x, y) for y in range(size) for x in range(size)])
+    belief = utility.run_belief(params, seed)
+    return jax.vmap(lambda obs: utility(belief, obs, params))(cells)
+
+
+@pytest.mark.slow
+def test_what_keeps_says_a_corruption_keeps_it_keeps_on_the_maze_and_cart_pole():
+    """Against the true utility's own values: the impossible actions (what masking reads) under
+    ``inverted`` and ``wrong-goal``, the state value (what PBRS and HuRL read, under both
+    priors) under ``shuffled``, on every cell of three 5x5 mazes, with both walls' utilities;
+    and that ``noisy``, which keeps neither, changes both. Cart pole's ``shuffled@1`` gives
+    bit for bit ``inverted@1``'s values on 500 random states."""
+    maze = get_problem("maze")
+    env = maze.env((5,))
+    priors = (Prior(), Prior("linear"))
+    for name in ("maze-euclidean", "maze-manhattan-learned-walls"):
+        true = maze.utilities()[name]
+        for maze_seed, run in ((0, 3), (1, 4)):
+            params = maze.params(env, 5, maze_seed)
+            values = _on_every_cell(true, params, run)
+            for corruption in ("inverted@0.75", "inverted@1", "wrong-goal@0.5", "wrong-goal@1"):
+                wrong = maze.utility_named(f"{name}/{corruption}")
+                np.testing.assert_array_equal(
+                    wrong.impossible(_on_every_cell(wrong, params, run)), true.impossible(values)
+                )
+            for corruption in ("shuffled@0.5", "shuffled@1", "noisy@0.5"):
+                wrong = maze.utility_named(f"{name}/{corruption}")
+                bad = _on_every_cell(wrong, params, run)
+                assert not np.array_equal(bad, values)  # it does change the values
+                for prior in priors:
+                    kept = state_value(bad, prior, true, (0.0, 1000.0))
+                    same = state_value(values, prior, true, (0.0, 1000.0))
+                    if corruption.startswith("shuffled"):
+                        np.testing.assert_allclose(kept, same, rtol=1e-6, atol=1e-4)
+                    else:
+                        assert np.max(np.abs(kept - same)) > 0.1
+            noisy = maze.utility_named(f"{name}/noisy@0.5")
+            assert noisy.impossible is None  # a noisy zero no longer marks a wall
+    cartpole = get_problem("cartpole")
+    states = jax.random.uniform(jax.random.key(0), (500, 4), minval=-0.3, maxval=0.3)
+    for preset in ("paper", "original-code"):
+        utility = cartpole.knowledge(preset).utility
+        swapped, negated = (corrupt(utility, parse(c)) for c in ("shuffled@1", "inverted@1"))
+        assert swapped.range == negated.range
+        for seed in (0, 7):
+            np.testing.assert_array_equal(
+                jax.vmap(lambda s, u=swapped, k=seed: u(u.run_belief(None, k), s, None))(states),
+                jax.vmap(lambda s, u=negated, k=seed: u(u.run_belief(None, k), s, None))(states),
+            )
+    assert cartpole.same_corruptions == (("shuffled@1", "inverted@1"),)

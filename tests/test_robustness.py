@@ -72,7 +72,24 @@ def test_the_robustness_grid_runs_only_the_methods_a_corruption_changes():
     assert ("maze+noisy@1", "pbrs-ppo") not in ran  # a noisy utility has no range to read
     assert ("maze+noisy@1", "mask-ppo") not in ran  # ... and marks no impossible action
     assert ("maze", "mask-ppo") in ran and ("cartpole", "mask-ppo") not in ran
-    assert count_cells(full) == 127
+    # Cells that would repeat another (``CorruptedProblem.repeats``) are not run: masking reads
+    # only the impossible actions, which inverted and wrong-goal keep; PBRS and HuRL only the
+    # state value, which shuffled keeps (and cart pole's inverted@1, which is its shuffled@1);
+    # on cart pole shuffled@1 is inverted@1 for every method.
+    repeats = {("maze+inverted@0.75", "mask-ppo"), ("maze+wrong-goal@1", "mask-ppo")}
+    repeats |= {
+        (f"{p}+{c}", m)
+        for p in ("cartpole", "maze")
+        for c in ("shuffled@0.5", "shuffled@1")
+        for m in ("pbrs-ppo", "hurl-ppo")
+    }
+    repeats |= {("cartpole+inverted@1", "pbrs-ppo"), ("cartpole+inverted@1", "hurl-ppo")}
+    repeats |= {("cartpole+shuffled@1", m) for m in ("dt", "dt-ppo", "jsrl-ppo", "bc-dt-ppo")}
+    assert not repeats & ran
+    assert {("cartpole+inverted@1", "dt-ppo"), ("maze+shuffled@1", "dt-ppo")} <= ran
+    assert count_cells(full) == 107
+    with pytest.raises(ValueError, match=r"would repeat its cell on cartpole\+inverted@1"):
+        scale_spec("full", study="robustness", problems=["cartpole+shuffled@1"], methods=["dt"])
     sized = scale_spec(
         "full", study="robustness", problems=["maze+shuffled@1"], variants={"maze": (3, 4)}
     )
@@ -86,7 +103,8 @@ def test_the_robustness_grid_runs_only_the_methods_a_corruption_changes():
 def test_the_cost_tables_on_known_returns(tmp_path):
     """Maze 5, 10 runs of 100 episodes: PPO returns 0 throughout; DT-guided PPO 0.5 with the
     true utility and -0.5 inverted for the first 50 episodes, 0.5 after; with the adaptive
-    schedule 0.46 with the true utility and 0 inverted."""
+    schedule 0.46 with the true utility and 0 inverted; Mask PPO 0.7 with the true utility,
+    the cell its inverted one would repeat (shown as that one, marked so)."""
     from dataclasses import replace
 
     inverted = np.concatenate([np.full((10, 50), -0.5), np.full((10, 50), 0.5)], axis=1)
@@ -101,6 +119,7 @@ def test_the_cost_tables_on_known_returns(tmp_path):
         store.write_cell(wrong("dt-ppo", inverted))
         store.write_cell(_cell("dt-ppo-adaptive", np.full((10, 100), 0.46)))
         store.write_cell(wrong("dt-ppo-adaptive", np.zeros((10, 100))))
+        store.write_cell(_cell("mask-ppo", np.full((10, 100), 0.7)))
     with Store(tmp_path, read_only=True) as store:
         sections = build(store, tmp_path)
     section = next(s for s in sections if s.title.startswith("What a wrong utility costs"))
@@ -117,19 +136,26 @@ def test_the_cost_tables_on_known_returns(tmp_path):
         ]
     ]
     cost = {t.caption.split(":")[0]: t for t in tables}
-    assert tables[0].header == ["corruption", "DT-guided PPO", "DT-guided PPO (adaptive)"]
+    assert tables[0].header == [
+        "corruption",
+        "DT-guided PPO",
+        "DT-guided PPO (adaptive)",
+        "Mask PPO",
+    ]
     # all episodes: a mean of 0 against the true utility's 0.5; first 50: -0.5 against PPO's 0
     flat = "-0.46 [-0.46, -0.46]"  # the adaptive schedule: 0 under the corruption, 0.46 not
+    zero, same = "+0.00 [+0.00, +0.00]", " (= the true utility)"
+    mask = "+0.70 [+0.70, +0.70]" + same  # Mask PPO's 0.7 against PPO's 0
     assert cost["Maze (maze5), all episodes"].rows == [
-        ["`inverted@1`", "-0.50 [-0.50, -0.50]", flat]
+        ["`inverted@1`", "-0.50 [-0.50, -0.50]", flat, zero + same]
     ]
     assert cost["Maze (maze5), first 50"].rows == [
-        ["`inverted@1`", "-0.50 [-0.50, -0.50]", "+0.00 [+0.00, +0.00]"]
+        ["`inverted@1`", "-0.50 [-0.50, -0.50]", zero, mask]
     ]
     last = [t for t in tables if t.caption.startswith("Maze (maze5), last 50")]
     assert [t.rows for t in last] == [
-        [["`inverted@1`", "+0.00 [+0.00, +0.00]", flat]],
-        [["`inverted@1`", "+0.50 [+0.50, +0.50]", "+0.00 [+0.00, +0.00]"]],
+        [["`inverted@1`", zero, flat, zero + same]],
+        [["`inverted@1`", "+0.50 [+0.50, +0.50]", zero, mask]],
     ]
     # The corrupted maze has its own section; rliable's aggregates leave it out.
     assert any(s.title.startswith("Maze, inverted utility (P = 1)") for s in sections)

@@ -46,6 +46,7 @@ from dtguided.algos.ppo import (
     update,
 )
 from dtguided.envs.base import Env
+from dtguided.guidance.corruption import VALUES
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
 
@@ -139,6 +140,9 @@ class Method:
     ppo: PPOConfig
     #: The utility the training loop evaluates at every step (None: it needs none).
     utility: Utility | None = None
+    #: What it reads of the utility (``guidance.corruption``): a corruption that leaves that
+    #: as it was would only repeat its run with the true utility, which the grid does not do.
+    reads: ClassVar[str] = VALUES
     #: Whether :meth:`record` needs the utilities of the step's next observation too (the
     #: training loop then evaluates the utility twice per step).
     looks_ahead: ClassVar[bool] = False

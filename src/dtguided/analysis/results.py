@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 import dtguided.problems  # noqa: F401 (registers the paper's problems)
-from dtguided.algos.method import Method, get_method, method_names
+from dtguided.algos.method import Method, get_method, method_names, reads_utility
 from dtguided.algos.presets import PRESETS
 from dtguided.analysis import paper_values
 from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
@@ -45,6 +45,13 @@ def method_baseline(name: str) -> str | None:
     if method is None:
         return paper_values.BASELINE
     return method.baseline if method.learns else None
+
+
+def method_reads(name: str) -> str | None:
+    """What the method reads of its utility (:attr:`Method.reads`); None where it reads no
+    utility or is not registered here."""
+    method = _method(name)
+    return None if method is None or not reads_utility(method) else method.reads
 
 
 def method_colour(name: str) -> str:

@@ -23,11 +23,13 @@ from dtguided.analysis.results import (
     find,
     method_label,
     method_order,
+    method_reads,
     problem_label,
     split_corruption,
 )
 from dtguided.analysis.statistics import bootstrap_mean, paired_gain_share, window_means
-from dtguided.problems.problem import SEPARATOR
+from dtguided.problems.corrupted import CorruptedProblem
+from dtguided.problems.problem import SEPARATOR, find_problem
 
 #: The tables of each task: (phase, first episode, end, reference), the end negative from the
 #: end of the run; the reference is the method itself with the true utility, or PPO.
@@ -50,6 +52,24 @@ def _difference(cell: Cell | None, reference: Cell | None, start: int, end: int 
     return f"{gap.mean:+.2f} [{gap.low:+.2f}, {gap.high:+.2f}]"
 
 
+def _cell_or_repeated(
+    cells: list[Cell], problem: str, method: str, preset: str, variant: int | None
+) -> tuple[Cell | None, str]:
+    """``method``'s cell on the corrupted ``problem`` and "" or, where the grid does not run
+    it because it would repeat another (``CorruptedProblem.repeats``), that one and a mark
+    that says whose utility it has ("" and None where neither is stored)."""
+    cell = find(cells, problem, method, preset, variant)
+    wrong, reads = find_problem(problem), method_reads(method)
+    if cell is not None or not isinstance(wrong, CorruptedProblem) or reads is None:
+        return cell, ""
+    repeated = wrong.repeats(reads)
+    source = None if repeated is None else find(cells, repeated[0], method, preset, variant)
+    if source is None:
+        return None, ""
+    corruption = split_corruption(source.problem)[1]
+    return source, f" (= {'the true utility' if corruption is None else f'`{corruption}`'})"
+
+
 def _corrupted(cells: list[Cell], preset: str) -> dict[tuple[str, int | None], list[str]]:
     """Per (base problem, variant) with a corrupted cell under ``preset``, its corrupted
     problems, by their corruption."""
@@ -64,12 +84,20 @@ def _corrupted(cells: list[Cell], preset: str) -> dict[tuple[str, int | None], l
 
 def robustness_tables(cells: list[Cell], preset: str) -> list[tuple[str, list[str], list]]:
     """(caption, header, rows) of each of :data:`TABLES` per task: one row per corruption,
-    one column per method that ran under it."""
+    one column per method that ran under it or would have repeated a stored cell there."""
     baseline = paper_values.BASELINE
     tables = []
     for (base, variant), wrong in _corrupted(cells, preset).items():
         methods = sorted(
-            {c.method for c in cells if c.problem in wrong and c.preset == preset},
+            {
+                c.method
+                for c in cells
+                if (c.preset, c.variant) == (preset, variant)
+                and any(
+                    _cell_or_repeated(cells, n, c.method, preset, variant)[0] is not None
+                    for n in wrong
+                )
+            },
             key=method_order,
         )
         ppo = find(cells, base, baseline, preset, variant)
@@ -80,11 +108,8 @@ def robustness_tables(cells: list[Cell], preset: str) -> list[tuple[str, list[st
                 for method in methods:
                     true = find(cells, base, method, preset, variant)
                     reference = true if against == "true" else ppo
-                    row.append(
-                        _difference(
-                            find(cells, name, method, preset, variant), reference, start, end
-                        )
-                    )
+                    cell, mark = _cell_or_repeated(cells, name, method, preset, variant)
+                    row.append(_difference(cell, reference, start, end) + mark)
                 rows.append(row)
             what = (
                 "its own with the true utility"
@@ -93,7 +118,10 @@ def robustness_tables(cells: list[Cell], preset: str) -> list[tuple[str, list[st
             )
             caption = (
                 f"{problem_label(base)} ({cell_name(base, variant)}), {phase}: each method's "
-                f"mean return under the corruption minus {what}, paired by seed [95% CI]."
+                f"mean return under the corruption minus {what}, paired by seed [95% CI]. "
+                "(= X): the method reads only what the corruption leaves unchanged, or the "
+                "corrupted utility gives X's values, so its cell would repeat its cell with X "
+                "and is not run; that one is shown."
             )
             tables.append((caption, ["corruption", *map(method_label, methods)], rows))
     return tables

@@ -130,7 +130,9 @@ def _refusal(
 ) -> str | None:
     """Why ``method`` does not run on the cell (None: it does): its ``check`` refuses it; or
     the problem's utility is corrupted and the method reads none (its cell would repeat the
-    true problem's), or cannot take the corrupted one (PBRS a utility without a range)."""
+    true problem's) or not what the corruption changes (its cell would repeat another:
+    ``CorruptedProblem.repeats``), or cannot take the corrupted one (PBRS a utility without
+    a range)."""
     corrupted = isinstance(problem, CorruptedProblem)
     if corrupted and not reads_utility(get_method(method)):
         return f"{method} reads no utility, so {problem.name}'s corruption changes nothing"
@@ -140,6 +142,10 @@ def _refusal(
             configure(method, problem, preset)
     except ValueError as error:
         return str(error)
+    repeated = problem.repeats(get_method(method).reads) if corrupted else None
+    if repeated is not None:
+        source, why = repeated
+        return f"{method}'s cell on {problem.name} would repeat its cell on {source}: {why}"
     return None
 
 

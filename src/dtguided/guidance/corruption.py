@@ -32,6 +32,10 @@ import jax.numpy as jnp
 from dtguided.guidance.utilities import Utility
 
 CORRUPTIONS = ("none", "inverted", "shuffled", "noisy", "wrong-goal")
+#: What a method reads of its utility (``Method.reads``): the actions' values; only the state
+#: value of ``guidance.heuristic`` (their mean under the prior, as PBRS and HuRL do); only the
+#: actions it marks impossible (as masking does).
+VALUES, STATE_VALUE, IMPOSSIBLE = "values", "state value", "impossible actions"
 #: Keeps a run's corruption draws apart from its other random streams.
 CORRUPTION_STREAM = 0x636F7272
 
@@ -49,6 +53,22 @@ class Corruption:
             raise ValueError(f"unknown utility corruption {self.kind!r}; expected {expected}")
         if not 0 <= self.level <= 1:
             raise ValueError(f"corruption level must be in [0, 1], got {self.level}")
+
+
+def keeps(corruption: Corruption, reading: str) -> bool:
+    """Whether ``corruption`` leaves what a method that reads ``reading`` of a utility sees as
+    it was (then that method's run under it repeats its run with the true utility): any
+    corruption at level 0; ``shuffled``, the state value (a mean over the actions, which a
+    permutation of their values does not change but for the order of a float sum);
+    ``inverted`` but flat and ``wrong-goal`` (which moves the goal, not the walls:
+    ``Problem.wrong_goal``), the impossible actions."""
+    if corruption.level == 0:
+        return True
+    if corruption.kind == "shuffled":
+        return reading == STATE_VALUE
+    if corruption.kind == "inverted":
+        return reading == IMPOSSIBLE and corruption.level != 0.5
+    return corruption.kind == "wrong-goal" and reading == IMPOSSIBLE
 
 
 def _words(obs: jax.Array) -> jax.Array:

@@ -124,6 +124,9 @@ class CartPoleProblem(Problem):
     grid_methods = ("dt", "ppo", "se-ppo", "il-ppo", "dt-ppo")
     has_expert = True
     dqn_tuned = True
+    #: Eq. 1 gives its two actions opposite values, so swapping them (what ``shuffled`` does in
+    #: every state at P = 1) is changing their sign.
+    same_corruptions = (("shuffled@1", "inverted@1"),)
 
     def env(self, variants: Sequence[int | None]) -> CartPole:
         del variants

@@ -18,7 +18,7 @@ from typing import Any
 
 import dtguided.problems.problem as registry
 from dtguided.envs.base import Env
-from dtguided.guidance.corruption import level_text, parse
+from dtguided.guidance.corruption import keeps, level_text, parse
 from dtguided.guidance.knowledge import Knowledge
 from dtguided.guidance.utilities import Utility
 from dtguided.problems.problem import SEPARATOR, Problem
@@ -42,6 +42,27 @@ class CorruptedProblem(Problem):
         self.dqn_tuned = base.dqn_tuned
         self.version = base.version
         self.knowledge("paper")  # refuses here a corruption the problem cannot take
+
+    def repeats(self, reading: str) -> tuple[str, str] | None:
+        """Where a method that reads ``reading`` of the utility (``Method.reads``) would only
+        repeat another cell on this problem: (that cell's problem, why); None where it would
+        not. The true problem where this corruption, or one that gives the same values
+        (``Problem.same_corruptions``), leaves what the method reads unchanged; else the
+        problem of the corruption this one equals."""
+        pairs = self.base.same_corruptions
+        same = {c for pair in pairs if self.corruption in pair for c in pair} - {self.corruption}
+        for corruption in (self.corruption, *sorted(same)):
+            if keeps(parse(corruption), reading):
+                leaves = f"leaves the utility's {reading} unchanged"
+                if corruption == self.corruption:
+                    return self.base.name, f"{corruption} {leaves}"
+                alike = f"{self.corruption} gives the values {corruption} does"
+                return self.base.name, f"{alike}, which {leaves}"
+        for one, other in pairs:
+            if one == self.corruption:
+                name = f"{self.base.name}{SEPARATOR}{other}"
+                return name, f"{one} gives {self.base.name}'s utilities the values {other} does"
+        return None
 
     def knowledge(self, preset: str) -> Knowledge:
         known = self.base.knowledge(preset)

@@ -64,6 +64,9 @@ class Problem:
     #: DQN's defaults (rl-baselines3-zoo's CartPole-v1 settings) were tuned for it; else the
     #: compact ones (``dqn.COMPACT``).
     dqn_tuned: ClassVar[bool] = False
+    #: Pairs of corruptions that give every preset's utility the same values, (one, the one it
+    #: equals), so that the grid runs only the second (``problems.corrupted``).
+    same_corruptions: ClassVar[tuple[tuple[str, str], ...]] = ()
     #: Raised whenever the problem changes what a run of it does (as Gymnasium versions its
     #: ids): part of every cell's key, so a store's cells of an older version are not resumed
     #: as if they were of this one.
@@ -114,7 +117,8 @@ class Problem:
 
     def wrong_goal(self, name: str, level: float) -> Utility:
         """Utility ``name`` aimed at a wrong goal at ``level`` in [0, 1] (``--utility-corruption
-        wrong-goal``): only a problem whose utilities aim at a goal can move it."""
+        wrong-goal``): only a problem whose utilities aim at a goal can move it. It moves the
+        goal and nothing else: the walls stay, and the actions it marks impossible with them."""
         raise ValueError(
             f"utility corruption 'wrong-goal' moves a goal that {self.name}'s utilities do not "
             "have (it is for the mazes); use inverted, shuffled or noisy"

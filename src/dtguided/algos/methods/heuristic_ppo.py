@@ -11,6 +11,7 @@ from dtguided.algos.method import Source, require_utility
 from dtguided.algos.methods.ppo import PPO
 from dtguided.algos.ppo import PPOConfig, Transition
 from dtguided.algos.presets import learner_ppo
+from dtguided.guidance.corruption import STATE_VALUE
 from dtguided.guidance.heuristic import step_values, value_scale
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.utilities import Utility
@@ -23,6 +24,7 @@ class HeuristicPPO(PPO):
     prior). Not registered."""
 
     looks_ahead = True
+    reads = STATE_VALUE
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     utility: Utility | None = None

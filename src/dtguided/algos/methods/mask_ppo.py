@@ -16,6 +16,7 @@ from dtguided.algos.methods.ppo import PPO
 from dtguided.algos.networks import actor_logits
 from dtguided.algos.ppo import PPOConfig
 from dtguided.algos.presets import learner_ppo
+from dtguided.guidance.corruption import IMPOSSIBLE
 from dtguided.guidance.fusion import fuse
 from dtguided.guidance.utilities import Utility
 
@@ -44,6 +45,7 @@ class MaskPPO(PPO):
     colour = "tab:gray"
     hatch = "//"
     summary = "PPO with the actions the utility marks impossible masked out (MaskablePPO's rule)"
+    reads = IMPOSSIBLE
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     utility: Utility | None = None
