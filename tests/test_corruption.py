@@ -267,7 +267,7 @@ def _on_every_cell(utility, params, seed):
 def test_what_keeps_says_a_corruption_keeps_it_keeps_on_the_maze_and_cart_pole():
     """Against the true utility's own values: the impossible actions (what masking reads) under
     ``inverted`` and ``wrong-goal``, the state value (what PBRS and HuRL read, under both
-    priors) under ``shuffled``, on every cell of three 5x5 mazes, with both walls' utilities;
+    priors) under ``shuffled``, on every cell of two 5x5 mazes, with both walls' utilities;
     and that ``noisy``, which keeps neither, changes both. Cart pole's ``shuffled@1`` gives
     bit for bit ``inverted@1``'s values on 500 random states."""
     maze = get_problem("maze")
