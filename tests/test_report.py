@@ -5,20 +5,30 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dtguided.analysis.cold_start import cold_start_figure
 from dtguided.analysis.report import build
+from dtguided.analysis.results import Cell, load_cells
 from dtguided.experiments.store import CellData, CellKey, Store
 
 
-def _cell(method: str, returns: np.ndarray, variant: int = 5) -> CellData:
+def _cell(
+    method: str,
+    returns: np.ndarray,
+    variant: int | None = 5,
+    problem: str = "maze",
+    seeds: tuple[int, ...] | None = None,
+    weights: np.ndarray | None = None,
+) -> CellData:
     runs, episodes = returns.shape
-    key = CellKey("maze", variant, method, "paper", tuple(range(runs)), episodes, "{}")
+    seeds = tuple(range(runs)) if seeds is None else seeds
+    key = CellKey(problem, variant, method, "paper", seeds, episodes, "{}")
     lengths = np.ones_like(returns, dtype=int)
     steps = np.tile(np.arange(1, episodes + 1), (runs, 1))
     return CellData(
         key,
         returns,
         lengths,
-        np.zeros_like(returns),
+        np.zeros_like(returns) if weights is None else weights,
         steps,
         np.zeros_like(returns),
         steps[:, -1],
@@ -28,6 +38,36 @@ def _cell(method: str, returns: np.ndarray, variant: int = 5) -> CellData:
         0.0,
         {},
     )
+
+
+def test_cells_are_read_back_as_written_one_at_a_time(tmp_path):
+    """Each cell's ``[runs, episodes]`` matrices, rows in seed order, cells in the report's
+    order (problems and methods by registration, not by name), against the arrays written."""
+    rng = np.random.default_rng(3)
+    written = {
+        ("cartpole", None, "ppo"): (rng.normal(size=(3, 4)), rng.uniform(size=(3, 4)), (9, 2, 5)),
+        ("maze", 5, "dt-ppo"): (rng.normal(size=(2, 6)), rng.uniform(size=(2, 6)), (0, 1)),
+        ("maze", 5, "ppo"): (rng.normal(size=(2, 6)), np.zeros((2, 6)), (0, 1)),
+        ("maze", 3, "ppo"): (rng.normal(size=(2, 5)), np.zeros((2, 5)), (4, 7)),
+    }
+    with Store(tmp_path) as store:
+        for (problem, variant, method), (returns, weights, seeds) in written.items():
+            store.write_cell(_cell(method, returns, variant, problem, seeds, weights))
+    with Store(tmp_path, read_only=True) as store:
+        cells = load_cells(store)
+    keys = [(c.problem, c.variant, c.method) for c in cells]
+    assert keys == [
+        ("cartpole", None, "ppo"),
+        ("maze", 3, "ppo"),
+        ("maze", 5, "ppo"),
+        ("maze", 5, "dt-ppo"),
+    ]
+    for cell in cells:
+        returns, weights, seeds = written[(cell.problem, cell.variant, cell.method)]
+        order = np.argsort(seeds)
+        np.testing.assert_array_equal(cell.seeds, np.sort(seeds))
+        np.testing.assert_array_equal(cell.returns, returns[order])
+        np.testing.assert_array_equal(cell.guidance_weights, weights[order])
 
 
 def _claims_rows(tmp_path, guided: np.ndarray, baseline: np.ndarray) -> list[list[str]]:
@@ -156,3 +196,15 @@ def test_every_method_has_a_colour_of_its_own():
     registered = {tuple(rgb) for rgb in colours.values()}
     assert not registered & {to_rgb(colour) for colour in FALLBACK_COLOURS}
     assert method_colour("not-registered") in FALLBACK_COLOURS
+
+
+def test_the_cold_start_is_drawn_on_the_papers_mazes_only(tmp_path):
+    """A 16x16 maze's first episodes run to a cap of 2,560 steps, each one drawn: no figure."""
+    zeros = np.zeros((2, 3))
+    cells = [
+        Cell(problem, variant, method, "paper", np.arange(2), zeros, zeros)
+        for problem, variant in (("maze", 16), ("cartpole", None))
+        for method in ("ppo", "dt-ppo")
+    ]
+    assert cold_start_figure(cells, {}, tmp_path) is None
+    assert not list(tmp_path.iterdir())

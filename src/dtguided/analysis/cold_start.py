@@ -15,6 +15,7 @@ import numpy as np
 
 from dtguided.algos.method import configure
 from dtguided.analysis.animation import caption, first_training_episodes, tiled, write_png
+from dtguided.analysis.paper_values import PAPER_CELLS
 from dtguided.analysis.results import Cell, method_label
 from dtguided.problems.problem import find_problem
 
@@ -27,14 +28,20 @@ def cold_start_figure(
     cells: list[Cell], configs: dict[tuple, str], folder: Path
 ) -> tuple[str, Path] | None:
     """A caption and a picture of the last frame (the whole path) of PPO's (top row) and
-    DT-guided PPO's (bottom row) first episode on the largest maze the store holds both on
-    (the ``paper`` preset where it can), for the cells' first :data:`SEEDS` seeds; None where
-    there is no such pair or its configuration is not what this dtguided builds.
+    DT-guided PPO's (bottom row) first episode on the largest of the paper's mazes (3..8) the
+    store holds both on (the ``paper`` preset where it can), for the cells' first
+    :data:`SEEDS` seeds; None where there is no such pair or its configuration is not what
+    this dtguided builds. Bigger mazes are left out: their first episodes run to caps of
+    thousands of steps, each one drawn (gigabytes of frames on the 32x32).
     ``configs``: the stored configuration JSON of each (problem, variant, method, preset)."""
     problem = find_problem(PROBLEM)
     if problem is None:
         return None
-    have = {(c.variant, c.method, c.preset): c for c in cells if c.problem == PROBLEM}
+    have = {
+        (c.variant, c.method, c.preset): c
+        for c in cells
+        if c.problem == PROBLEM and (PROBLEM, c.variant) in PAPER_CELLS
+    }
     pairs = sorted(
         {(v, p) for v, m, p in have if all((v, other, p) in have for other in PAIR)},
         key=lambda vp: (vp[1] == "paper", vp[0]),

@@ -34,8 +34,8 @@ from dtguided.analysis.results import (
     Cell,
     as_variant,
     cell_name,
-    cells_from,
     find,
+    load_cells,
     method_baseline,
     method_label,
     method_order,
@@ -624,7 +624,7 @@ def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[st
 def build(store: Store, folder: Path) -> list[Section]:
     """The report's sections (writing its figures into ``folder``): setup, then per preset
     one section per problem, the headline claims and rliable's aggregates, then the cost."""
-    cells = cells_from(store.episodes())
+    cells = load_cells(store)
     cell_table = store.cells()
     presets = sorted({c.preset for c in cells}, key=preset_order)
     sections = [_setup_section(cells, cell_table, presets)]

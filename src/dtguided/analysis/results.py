@@ -18,6 +18,7 @@ import dtguided.problems  # noqa: F401 (registers the paper's problems)
 from dtguided.algos.method import Method, get_method, method_names, reads_utility
 from dtguided.algos.presets import PRESETS
 from dtguided.analysis import paper_values
+from dtguided.experiments.store import Store
 from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
 
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
@@ -174,20 +175,32 @@ def _sort_key(cell: Cell) -> tuple:
     )
 
 
-def cells_from(episodes: pd.DataFrame) -> list[Cell]:
-    """Group the joined episode rows into cells, ordered by preset, problem, variant and the
-    methods' legend order (unregistered methods after the registered ones)."""
-    cells = []
-    keys = ["problem", "variant", "method", "preset"]
-    frame = episodes.assign(variant=episodes["variant"].astype("Int64"))
-    for (problem, variant, method, preset), group in frame.groupby(keys, dropna=False, sort=False):
-        tables = [
-            group.pivot(index="seed", columns="episode", values=column).sort_index()
-            for column in ("return", "guidance_weight")
-        ]
-        seeds = tables[0].index.to_numpy()
-        returns, weights = (table.to_numpy(dtype=np.float64) for table in tables)
-        cells.append(Cell(problem, as_variant(variant), method, preset, seeds, returns, weights))
+def _matrix(shape: tuple[int, int], rows, columns, values) -> np.ndarray:
+    """``values`` laid out as a ``[runs, episodes]`` matrix by their row and column indices,
+    NaN where a run lacks an episode."""
+    matrix = np.full(shape, np.nan)
+    matrix[rows, columns] = values
+    return matrix
+
+
+def cell_from(key: tuple[str, int | None, str, str], episodes: dict[str, np.ndarray]) -> Cell:
+    """A cell from its key (problem, variant, method, preset) and its episodes' arrays
+    (:meth:`Store.cell_episodes`)."""
+    seeds, rows = np.unique(episodes["seed"], return_inverse=True)
+    numbers, columns = np.unique(episodes["episode"], return_inverse=True)
+    returns, weights = (
+        _matrix((len(seeds), len(numbers)), rows, columns, np.asarray(episodes[name], float))
+        for name in ("return", "guidance_weight")
+    )
+    problem, variant, method, preset = key
+    return Cell(problem, as_variant(variant), method, preset, seeds, returns, weights)
+
+
+def load_cells(store: Store) -> list[Cell]:
+    """The store's cells, ordered by preset, problem, variant and the methods' legend order
+    (unregistered methods after the registered ones). Read one cell at a time: a whole
+    study's joined episodes would not fit in memory."""
+    cells = [cell_from(key, store.cell_episodes(*key)) for key in store.cell_keys()]
     cells.sort(key=_sort_key)
     return cells
 

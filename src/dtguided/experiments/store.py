@@ -64,6 +64,13 @@ CREATE TABLE IF NOT EXISTS evaluations (
 );
 """
 
+#: Every episode joined with its run's keys, as :meth:`Store.episodes` and the export give it.
+_EPISODES = (
+    'SELECT r.problem, r.variant, r.method, r.preset, r.seed, e.episode, e."return", '
+    "e.length, e.guidance_weight, e.end_step, e.wall_time FROM episodes e JOIN runs r "
+    "USING (run_id) ORDER BY r.problem, r.variant, r.method, r.preset, r.seed, e.episode"
+)
+
 #: Version 1 -> 2: the maze-shaped columns become generic ones; runs gain their notes.
 _MIGRATE_FROM_1 = """
 ALTER TABLE cells RENAME COLUMN env TO problem;
@@ -415,12 +422,29 @@ class Store:
         ).df()
 
     def episodes(self) -> pd.DataFrame:
-        """Every episode joined with its run's problem, variant, method, preset and seed."""
+        """Every episode joined with its run's problem, variant, method, preset and seed (all
+        in memory: a whole study's are gigabytes; :meth:`cell_episodes` reads one cell)."""
+        return self.con.execute(_EPISODES).df()
+
+    def cell_keys(self) -> list[tuple[str, int | None, str, str]]:
+        """The (problem, variant, method, preset) of every cell that has runs stored."""
         return self.con.execute(
-            'SELECT r.problem, r.variant, r.method, r.preset, r.seed, e.episode, e."return", '
-            "e.length, e.guidance_weight, e.end_step, e.wall_time FROM episodes e JOIN runs r "
-            "USING (run_id) ORDER BY r.problem, r.variant, r.method, r.preset, r.seed, e.episode"
-        ).df()
+            "SELECT DISTINCT problem, variant, method, preset FROM runs "
+            "ORDER BY problem, variant, method, preset"
+        ).fetchall()
+
+    def cell_episodes(
+        self, problem: str, variant: int | None, method: str, preset: str
+    ) -> dict[str, np.ndarray]:
+        """One cell's episodes as arrays ``seed``, ``episode``, ``return`` and
+        ``guidance_weight``, one entry per episode, ordered by seed and episode."""
+        return self.con.execute(
+            'SELECT r.seed, e.episode, e."return", e.guidance_weight FROM episodes e '
+            "JOIN runs r USING (run_id) WHERE r.problem = $problem AND r.method = $method "
+            "AND r.preset = $preset AND r.variant IS NOT DISTINCT FROM $variant "
+            "ORDER BY r.seed, e.episode",
+            {"problem": problem, "variant": variant, "method": method, "preset": preset},
+        ).fetchnumpy()
 
     def runs(self) -> pd.DataFrame:
         return self.con.execute(
@@ -573,14 +597,8 @@ class Store:
             raise ValueError(f"unknown export format {fmt!r}; expected csv or parquet")
         folder.mkdir(parents=True, exist_ok=True)
         target = folder / f"episodes.{fmt}"
-        self.con.register("export_frame", self.episodes())
         option = "FORMAT PARQUET" if fmt == "parquet" else "FORMAT CSV, HEADER"
-        try:
-            self.con.execute(
-                f"COPY (SELECT * FROM export_frame) TO $path ({option})", {"path": str(target)}
-            )
-        finally:
-            self.con.unregister("export_frame")
+        self.con.execute(f"COPY ({_EPISODES}) TO $path ({option})", {"path": str(target)})
         return target
 
 

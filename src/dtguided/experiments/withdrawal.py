@@ -226,11 +226,11 @@ def compare_with_grid(store_folder: Path, folder: Path, variants: list[str]) -> 
     """A markdown table per grid cell: the grid's DT-guided PPO (the preset's default) and
     :func:`grid_variant`'s ``variants``, same seeds (same mazes): mean return with the paired
     difference to the grid's, and the withdrawal dip, each with its 95% CI."""
-    from dtguided.analysis.results import cells_from, find
+    from dtguided.analysis.results import find, load_cells
     from dtguided.experiments.store import Store
 
     with Store(store_folder, read_only=True) as store:
-        cells = cells_from(store.episodes())
+        cells = load_cells(store)
     header = ["cell", "grid: mean", "grid: dip"]
     for variant in variants:
         header += [f"{variant}: mean", f"{variant}: grid minus it", f"{variant}: dip"]
