@@ -10,6 +10,8 @@ from test_report import _cell
 from dtguided import cli
 from dtguided.algos import configure
 from dtguided.analysis.report import build
+from dtguided.analysis.results import Cell
+from dtguided.analysis.robustness import FIGURE_MEASURES, robustness_figures, robustness_grids
 from dtguided.experiments.grid import count_cells, jobs, scale_spec
 from dtguided.experiments.store import Store
 from dtguided.problems import get_problem
@@ -161,6 +163,34 @@ def test_the_cost_tables_on_known_returns(tmp_path):
     assert any(s.title.startswith("Maze, inverted utility (P = 1)") for s in sections)
     aggregate = next(s for s in sections if s.title.startswith("Aggregate"))
     assert not any("inverted" in t.header[0] for t in aggregate.tables)
+
+
+def test_the_cost_heat_maps_on_known_returns(tmp_path):
+    """The returns of the cost tables' test: each method's difference from PPO (0), with the
+    true utility in the first row; Mask PPO's inverted cell is its true one's (it would repeat
+    it); a column per method but PPO, and a figure per task."""
+    seeds, zeros = np.arange(10), np.zeros((10, 100))
+    inverted = np.concatenate([np.full((10, 50), -0.5), np.full((10, 50), 0.5)], axis=1)
+
+    def cell(problem, method, returns):
+        return Cell(problem, 5, method, "paper", seeds, returns, zeros)
+
+    cells = [
+        cell("maze", "ppo", zeros),
+        cell("maze", "dt-ppo", zeros + 0.5),
+        cell("maze+inverted@1", "dt-ppo", inverted),
+        cell("maze", "dt-ppo-adaptive", zeros + 0.46),
+        cell("maze+inverted@1", "dt-ppo-adaptive", zeros),
+        cell("maze", "mask-ppo", zeros + 0.7),
+    ]
+    [(base, variant, grids, rows, methods)] = robustness_grids(cells, "paper")
+    assert (base, variant, rows) == ("maze", 5, ["true utility", "inverted@1"])
+    assert methods == ["dt-ppo", "dt-ppo-adaptive", "mask-ppo"]
+    whole, last = (grids[measure] for measure, _, _ in FIGURE_MEASURES)
+    np.testing.assert_allclose(whole, [[0.5, 0.46, 0.7], [0.0, 0.0, 0.7]])
+    np.testing.assert_allclose(last, [[0.5, 0.46, 0.7], [0.5, 0.0, 0.7]])
+    [figure] = robustness_figures(cells, "paper", tmp_path)
+    assert figure == tmp_path / "robustness-maze5-paper.png" and figure.stat().st_size > 0
 
 
 @pytest.mark.slow

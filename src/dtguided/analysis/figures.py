@@ -175,26 +175,40 @@ def performance_profiles(
     return _save(fig, folder, f"profiles-{preset}")
 
 
-def ablation_heat_maps(
+def heat_maps(
     grids: dict[str, np.ndarray],
     rows: list[str],
     columns: list[str],
-    problem: str,
+    *,
+    title: str,
+    xlabel: str,
     folder: Path,
+    name: str,
+    centred: bool = False,
 ) -> Path:
     """One heat map per measure (``grids[measure]``: ``[rows, columns]``, NaN where not
-    measured), the value written in each cell: the temperature and decay ablation."""
-    fig, axes = plt.subplots(1, len(grids), figsize=(4.2 * len(grids), 3.6))
+    measured), the value written in each cell. ``centred``: a diverging map with 0 at its
+    middle (differences: red below 0, blue above); else viridis."""
+    fig, axes = plt.subplots(
+        1, len(grids), figsize=(max(4.2, 0.8 * len(columns) + 1.5) * len(grids), 3.6)
+    )
     for ax, (measure, grid) in zip(np.atleast_1d(axes), grids.items(), strict=True):
-        image = ax.imshow(grid, cmap="viridis", aspect="auto")
+        finite = grid[np.isfinite(grid)]
+        if centred:
+            reach = float(np.abs(finite).max()) if finite.size else 0.0
+            reach = reach or 1.0  # all zero: any symmetric range shows it as the middle
+            image = ax.imshow(grid, cmap="RdBu", vmin=-reach, vmax=reach, aspect="auto")
+        else:
+            image = ax.imshow(grid, cmap="viridis", aspect="auto")
         for (i, j), value in np.ndenumerate(grid):
             if np.isfinite(value):
-                ax.text(j, i, f"{value:.2f}", ha="center", va="center", fontsize=7, color="w")
-        ax.set_xticks(range(len(columns)), columns, fontsize=7)
+                colour = "k" if centred else "w"
+                ax.text(j, i, f"{value:.2f}", ha="center", va="center", fontsize=7, color=colour)
+        ax.set_xticks(range(len(columns)), columns, fontsize=7, rotation=30, ha="right")
         ax.set_yticks(range(len(rows)), rows, fontsize=7)
-        ax.set_xlabel("decay: steps until w = 0")
+        ax.set_xlabel(xlabel)
         ax.set_title(measure, fontsize=9)
         fig.colorbar(image, ax=ax, shrink=0.8)
-    fig.suptitle(f"{problem_label(problem)}: DT-guided PPO's temperature and decay", fontsize=10)
-    paths = _save(fig, folder, f"ablation-{problem}")
+    fig.suptitle(title, fontsize=10)
+    paths = _save(fig, folder, name)
     return next(p for p in paths if p.suffix == ".png")

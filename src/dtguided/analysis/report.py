@@ -49,7 +49,7 @@ from dtguided.analysis.results import (
     variant_order,
     variants_of,
 )
-from dtguided.analysis.robustness import goals_table, robustness_tables
+from dtguided.analysis.robustness import goals_table, robustness_figures, robustness_tables
 from dtguided.analysis.statistics import (
     Estimate,
     bootstrap_dip,
@@ -634,7 +634,7 @@ def build(store: Store, folder: Path) -> list[Section]:
         extra = (
             _claims_section(cells, preset),
             _rliable_section(cells, preset, folder),
-            _robustness_section(cells, preset),
+            _robustness_section(cells, preset, folder),
         )
         sections += [s for s in extra if s is not None]
     cold = _cold_start_section(cells, cell_table, folder)
@@ -643,7 +643,7 @@ def build(store: Store, folder: Path) -> list[Section]:
     return sections
 
 
-def _robustness_section(cells: list[Cell], preset: str) -> Section | None:
+def _robustness_section(cells: list[Cell], preset: str, folder: Path) -> Section | None:
     tables = robustness_tables(cells, preset)
     if not tables:
         return None
@@ -658,6 +658,12 @@ def _robustness_section(cells: list[Cell], preset: str) -> Section | None:
         "still does as well as ignoring the heuristic)."
     )
     section.tables += [Table(header, rows, caption) for caption, header, rows in tables]
+    section.text.append(
+        "Figures: per task, each method's mean return minus "
+        f"{method_label(paper_values.BASELINE)}'s (paired by seed, mean over seeds) with the "
+        "true utility and under each corruption, over all episodes and the last 50."
+    )
+    section.figures += robustness_figures(cells, preset, folder)
     return section
 
 

@@ -14,9 +14,12 @@ PPO; with the inverted one, its mean over the last 50 episodes is within PPO's 9
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from dtguided.analysis import paper_values
+from dtguided.analysis.figures import heat_maps
 from dtguided.analysis.results import (
     Cell,
     cell_name,
@@ -125,6 +128,86 @@ def robustness_tables(cells: list[Cell], preset: str) -> list[tuple[str, list[st
             )
             tables.append((caption, ["corruption", *map(method_label, methods)], rows))
     return tables
+
+
+#: The heat maps of each task: (measure, first episode, end), each a difference from PPO's.
+FIGURE_MEASURES = (
+    ("all episodes: mean return minus PPO's", 0, None),
+    ("last 50 episodes: mean return minus PPO's", -50, None),
+)
+
+
+def _mean_difference(cell: Cell | None, ppo: Cell, start: int, end: int | None) -> float:
+    """The mean over seeds of ``cell``'s mean return over the phase minus PPO's, paired by
+    seed; NaN where the cell is missing or its seeds differ."""
+    if cell is None or not np.array_equal(cell.seeds, ppo.seeds):
+        return np.nan
+    gap = window_means(cell.returns, start, end) - window_means(ppo.returns, start, end)
+    return float(gap.mean())
+
+
+def robustness_grids(cells: list[Cell], preset: str) -> list[tuple]:
+    """Per task with corrupted cells and a PPO cell: (base problem, variant, grids, rows,
+    methods): for each of :data:`FIGURE_MEASURES` a ``[rows, methods]`` grid of the method's
+    difference from PPO, the first row with the true utility and one row per corruption (a
+    cell that would repeat another shown as that one, as in the tables). PPO, which reads no
+    utility, is not a column."""
+    baseline = paper_values.BASELINE
+    out = []
+    for (base, variant), wrong in _corrupted(cells, preset).items():
+        ppo = find(cells, base, baseline, preset, variant)
+        if ppo is None:
+            continue
+        methods = sorted(
+            {
+                c.method
+                for c in cells
+                if (c.preset, c.variant, split_corruption(c.problem)[0]) == (preset, variant, base)
+                and c.method != baseline
+            },
+            key=method_order,
+        )
+        grids = {}
+        for measure, start, end in FIGURE_MEASURES:
+            grid = [
+                [
+                    _mean_difference(find(cells, base, m, preset, variant), ppo, start, end)
+                    for m in methods
+                ]
+            ]
+            grid += [
+                [
+                    _mean_difference(
+                        _cell_or_repeated(cells, name, m, preset, variant)[0], ppo, start, end
+                    )
+                    for m in methods
+                ]
+                for name in wrong
+            ]
+            grids[measure] = np.array(grid)
+        rows = ["true utility", *(split_corruption(name)[1] for name in wrong)]
+        out.append((base, variant, grids, rows, methods))
+    return out
+
+
+def robustness_figures(cells: list[Cell], preset: str, folder: Path) -> list[Path]:
+    """One figure per task of :func:`robustness_grids`, its measures side by side."""
+    paths = []
+    for base, variant, grids, rows, methods in robustness_grids(cells, preset):
+        name = cell_name(base, variant)
+        paths.append(
+            heat_maps(
+                grids,
+                rows,
+                [method_label(m) for m in methods],
+                title=f"{problem_label(base)} ({name}, {preset}): what a wrong utility costs",
+                xlabel="method",
+                folder=folder,
+                name=f"robustness-{name}-{preset}",
+                centred=True,
+            )
+        )
+    return paths
 
 
 #: The methods of the goals: the adaptive schedule, the fixed one; the corruption of the second.

@@ -87,7 +87,8 @@ def measures(path: Path, baseline: Path) -> tuple[Estimate, Estimate, Estimate]:
 
 def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
     """A markdown table of every setting measured so far, and the heat maps' figure."""
-    from dtguided.analysis.figures import ablation_heat_maps
+    from dtguided.analysis.figures import heat_maps
+    from dtguided.analysis.results import problem_label
 
     baseline = out / f"{problem}-ppo.npz"
     found = [s for s in settings() if (out / f"{problem}-{s.name}.npz").exists()]
@@ -110,7 +111,15 @@ def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
             grid[row, DECAYS.index(s.decay)] = values[index].mean
         grids[measure] = grid
     rows = [f"T = {t:g}" for t in TEMPERATURES] + ["linear"]
-    figure = ablation_heat_maps(grids, rows, [f"{d:,}" for d in DECAYS], problem, out)
+    figure = heat_maps(
+        grids,
+        rows,
+        [f"{d:,}" for d in DECAYS],
+        title=f"{problem_label(problem)}: DT-guided PPO's temperature and decay",
+        xlabel="decay: steps until w = 0",
+        folder=out,
+        name=f"ablation-{problem}",
+    )
     return "\n".join(lines), figure
 
 
