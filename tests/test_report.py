@@ -42,7 +42,8 @@ def _cell(
 
 def test_cells_are_read_back_as_written_one_at_a_time(tmp_path):
     """Each cell's ``[runs, episodes]`` matrices, rows in seed order, cells in the report's
-    order (problems and methods by registration, not by name), against the arrays written."""
+    order (problems and methods by registration, not by name), against the arrays written; a
+    NULL return and a run one episode short read back as NaN."""
     rng = np.random.default_rng(3)
     written = {
         ("cartpole", None, "ppo"): (rng.normal(size=(3, 4)), rng.uniform(size=(3, 4)), (9, 2, 5)),
@@ -50,9 +51,14 @@ def test_cells_are_read_back_as_written_one_at_a_time(tmp_path):
         ("maze", 5, "ppo"): (rng.normal(size=(2, 6)), np.zeros((2, 6)), (0, 1)),
         ("maze", 3, "ppo"): (rng.normal(size=(2, 5)), np.zeros((2, 5)), (4, 7)),
     }
+    written["cartpole", None, "ppo"][0][1, 2] = np.nan  # seed 2's third episode
     with Store(tmp_path) as store:
         for (problem, variant, method), (returns, weights, seeds) in written.items():
             store.write_cell(_cell(method, returns, variant, problem, seeds, weights))
+        store.con.execute(
+            "DELETE FROM episodes WHERE episode = 4 AND run_id IN "
+            "(SELECT run_id FROM runs WHERE problem = 'maze' AND variant = 3 AND seed = 7)"
+        )
     with Store(tmp_path, read_only=True) as store:
         cells = load_cells(store)
     keys = [(c.problem, c.variant, c.method) for c in cells]
@@ -62,6 +68,8 @@ def test_cells_are_read_back_as_written_one_at_a_time(tmp_path):
         ("maze", 5, "ppo"),
         ("maze", 5, "dt-ppo"),
     ]
+    returns, weights, _ = written["maze", 3, "ppo"]
+    returns[1, 4] = weights[1, 4] = np.nan  # the deleted episode
     for cell in cells:
         returns, weights, seeds = written[(cell.problem, cell.variant, cell.method)]
         order = np.argsort(seeds)

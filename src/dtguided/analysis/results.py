@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -18,8 +19,10 @@ import dtguided.problems  # noqa: F401 (registers the paper's problems)
 from dtguided.algos.method import Method, get_method, method_names, reads_utility
 from dtguided.algos.presets import PRESETS
 from dtguided.analysis import paper_values
-from dtguided.experiments.store import Store
 from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
+
+if TYPE_CHECKING:
+    from dtguided.experiments.store import Store
 
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
 #: (none is a built-in method's colour: ``tests/test_report.py``).
@@ -131,7 +134,7 @@ def cell_name(name: str, variant: int | None) -> str:
 
 
 def as_variant(value) -> int | None:
-    """A stored variant (NULL reads back as NaN or <NA>) as an int or None."""
+    """A stored variant (NULL reads back as None, NaN or <NA>) as an int or None."""
     return None if pd.isna(value) else int(value)
 
 
@@ -183,13 +186,19 @@ def _matrix(shape: tuple[int, int], rows, columns, values) -> np.ndarray:
     return matrix
 
 
+def _values(column: np.ndarray) -> np.ndarray:
+    """A fetched column as floats, NaN where the store holds NULL (DuckDB gives a masked
+    array there, whose plain values would read as 0)."""
+    return np.ma.filled(np.ma.asarray(column, dtype=np.float64), np.nan)
+
+
 def cell_from(key: tuple[str, int | None, str, str], episodes: dict[str, np.ndarray]) -> Cell:
     """A cell from its key (problem, variant, method, preset) and its episodes' arrays
     (:meth:`Store.cell_episodes`)."""
     seeds, rows = np.unique(episodes["seed"], return_inverse=True)
     numbers, columns = np.unique(episodes["episode"], return_inverse=True)
     returns, weights = (
-        _matrix((len(seeds), len(numbers)), rows, columns, np.asarray(episodes[name], float))
+        _matrix((len(seeds), len(numbers)), rows, columns, _values(episodes[name]))
         for name in ("return", "guidance_weight")
     )
     problem, variant, method, preset = key

@@ -427,9 +427,10 @@ class Store:
         return self.con.execute(_EPISODES).df()
 
     def cell_keys(self) -> list[tuple[str, int | None, str, str]]:
-        """The (problem, variant, method, preset) of every cell that has runs stored."""
+        """The (problem, variant, method, preset) of every cell with episodes stored."""
         return self.con.execute(
             "SELECT DISTINCT problem, variant, method, preset FROM runs "
+            "WHERE run_id IN (SELECT run_id FROM episodes) "
             "ORDER BY problem, variant, method, preset"
         ).fetchall()
 
