@@ -276,6 +276,19 @@ def test_the_beyond_study_gives_each_cell_its_episodes():
     assert scale_spec("quick", episodes=3, study="beyond").cell_episodes == {}
 
 
+def test_the_robustness_study_gives_a_beyond_problem_its_episodes():
+    """Under every corruption too: a guided run on catch must outlast the guidance's decay."""
+    pytest.importorskip("gymnax")
+    spec = scale_spec("full", problems=["catch", "cartpole"], study="robustness")
+    cells = {(job.problem, v): job.episodes for job in jobs(spec) for v in job.pending}
+    assert cells[("catch", None)] == cells[("catch+inverted@1", None)] == 10_000
+    assert cells[("catch+noisy@0.5", None)] == BEYOND_EPISODES[("catch", None)]
+    assert cells[("cartpole", None)] == cells[("cartpole+inverted@1", None)] == 500
+    assert scale_spec("full", study="robustness").cell_episodes == {}
+    named = GridSpec(cell_episodes={("maze+inverted@1", 5): 9, ("maze", 5): 7})
+    assert (named.episodes_of("maze+inverted@1", 5), named.episodes_of("maze+noisy@1", 5)) == (9, 7)
+
+
 def test_the_relative_gain_by_hand_and_where_a_resample_has_no_room():
     # (mean(t) - mean(b)) / (mean(b) - worst) = (0.75 + 0.2) / (-0.2 + 1) = 1.1875.
     gain = paired_relative_gain(np.array([0.0, 1, 1, 1]), np.array([-0.5, -0.2, -0.1, 0]), -1.0)

@@ -58,7 +58,8 @@ class GridSpec:
     methods: tuple[str, ...] | None = None
     presets: tuple[str, ...] = ("paper",)
     #: ``{(problem, variant): episodes}`` for the cells that run another number than
-    #: ``episodes`` (a study over problems whose episodes differ in length).
+    #: ``episodes`` (a study over problems whose episodes differ in length); a corrupted
+    #: problem (``catch+inverted@1``) runs its base problem's unless it is named itself.
     cell_episodes: Mapping[tuple[str, int | None], int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -83,7 +84,9 @@ class GridSpec:
             _check_runs_somewhere(method, problems, self.presets)
 
     def episodes_of(self, problem: str, variant: int | None) -> int:
-        return self.cell_episodes.get((problem, variant), self.episodes)
+        base = problem.partition(SEPARATOR)[0]
+        own = self.cell_episodes.get((problem, variant))
+        return own if own is not None else self.cell_episodes.get((base, variant), self.episodes)
 
     def methods_on(
         self, problem: Problem, variant: int | None, preset: str = "paper"
@@ -429,9 +432,9 @@ def scale_spec(
     variants and episodes) and the ``beyond`` study's cells (theirs).
     ``study="dqn"``: :data:`DQN_METHODS` on the paper's problems.
     ``study="robustness"``: :data:`ROBUSTNESS_METHODS` on cart pole and a maze
-    (:data:`ROBUSTNESS_PROBLEMS`, or ``problems``) with the true utility and each of
-    :data:`ROBUSTNESS_CORRUPTIONS` (quick: :data:`ROBUSTNESS_QUICK_METHODS` and
-    :data:`ROBUSTNESS_QUICK_CORRUPTIONS`)."""
+    (:data:`ROBUSTNESS_PROBLEMS`, or ``problems``, a ``beyond`` study's cell with its
+    episodes) with the true utility and each of :data:`ROBUSTNESS_CORRUPTIONS` (quick:
+    :data:`ROBUSTNESS_QUICK_METHODS` and :data:`ROBUSTNESS_QUICK_CORRUPTIONS`)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
@@ -460,9 +463,12 @@ def scale_spec(
     elif study == "robustness":
         corruptions = ROBUSTNESS_QUICK_CORRUPTIONS if quick else ROBUSTNESS_CORRUPTIONS
         chosen = _corrupted(problems or tuple(ROBUSTNESS_PROBLEMS), scale, corruptions)
+        cell_episodes = _beyond(quick)[1]  # a beyond study's cell, chosen, runs its episodes
     else:
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     chosen = _with_variants(chosen, variants)
+    running = {(name.partition(SEPARATOR)[0], v) for name, vs in chosen.items() for v in vs}
+    cell_episodes = {cell: e for cell, e in cell_episodes.items() if cell in running}
     if not methods and study != "paper":
         quick_robustness = study == "robustness" and quick
         own = ROBUSTNESS_QUICK_METHODS if quick_robustness else STUDY_METHODS[study]
