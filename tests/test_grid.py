@@ -277,13 +277,21 @@ def test_the_beyond_study_gives_each_cell_its_episodes():
 
 
 def test_the_robustness_study_gives_a_beyond_problem_its_episodes():
-    """Under every corruption too: a guided run on catch must outlast the guidance's decay."""
+    """Under every corruption too, with that study's variants: a guided run on catch must
+    outlast the guidance's decay, and DoorKey 16x16 is out of that study's grid."""
     pytest.importorskip("gymnax")
-    spec = scale_spec("full", problems=["catch", "cartpole"], study="robustness")
-    cells = {(job.problem, v): job.episodes for job in jobs(spec) for v in job.pending}
-    assert cells[("catch", None)] == cells[("catch+inverted@1", None)] == 10_000
-    assert cells[("catch+noisy@0.5", None)] == BEYOND_EPISODES[("catch", None)]
-    assert cells[("cartpole", None)] == cells[("cartpole+inverted@1", None)] == 500
+
+    def cells(scale: str, problems: list[str]) -> dict[tuple[str, int | None], int]:
+        spec = scale_spec(scale, problems=problems, study="robustness")
+        return {(job.problem, v): job.episodes for job in jobs(spec) for v in job.pending}
+
+    full = cells("full", ["catch", "cartpole", "doorkey"])
+    assert full[("catch", None)] == full[("catch+inverted@1", None)] == 10_000
+    assert full[("cartpole", None)] == full[("cartpole+inverted@1", None)] == 500
+    assert {v for (name, v) in full if name.startswith("doorkey")} == {5, 8}
+    assert full[("doorkey+wrong-goal@1", 8)] == BEYOND_EPISODES[("doorkey", 8)]
+    assert set(cells("full", ["catch+noisy@0.5"]).values()) == {10_000}  # named corrupted only
+    assert set(cells("quick", ["catch+inverted@1"]).values()) == {1_000}
     assert scale_spec("full", study="robustness").cell_episodes == {}
     named = GridSpec(cell_episodes={("maze+inverted@1", 5): 9, ("maze", 5): 7})
     assert (named.episodes_of("maze+inverted@1", 5), named.episodes_of("maze+noisy@1", 5)) == (9, 7)

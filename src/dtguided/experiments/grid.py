@@ -377,15 +377,26 @@ def _beyond(quick: bool) -> tuple[dict[str, tuple], dict[tuple[str, int | None],
     return problems, episodes
 
 
-def _corrupted(names: Sequence[str], scale: str, corruptions: Sequence[str]) -> dict[str, tuple]:
+def _named(problem: str) -> tuple[str, str]:
+    """A problem's name and its base's (the same for a problem as designed)."""
+    return problem, problem.partition(SEPARATOR)[0]
+
+
+def _corrupted(
+    names: Sequence[str],
+    scale: str,
+    corruptions: Sequence[str],
+    beyond: Mapping[str, tuple],
+) -> dict[str, tuple]:
     """The robustness study's problems: each named problem with the study's variants (else
-    the scale's) and, for a problem named without a corruption, the same problem under each of
-    ``corruptions`` that it can take (``wrong-goal`` only where it has a goal to move)."""
+    the ``beyond`` study's, else the scale's) and, for a problem named without a corruption,
+    the same problem under each of ``corruptions`` that it can take (``wrong-goal`` only where
+    it has a goal to move)."""
     chosen: dict[str, tuple] = {}
     for name in names:
         problem = get_problem(name)
         base = problem.base.name if isinstance(problem, CorruptedProblem) else problem.name
-        own = ROBUSTNESS_PROBLEMS.get(base, {}).get(scale)
+        own = ROBUSTNESS_PROBLEMS.get(base, {}).get(scale) or beyond.get(base)
         chosen[problem.name] = tuple(own or _variants_of(problem, scale))
         if base != problem.name:
             continue
@@ -426,15 +437,17 @@ def scale_spec(
     scale (100 x 500, the problems' full variants), with any of its parts overridden.
 
     ``study="beyond"``: DT, PPO and DT-guided PPO on the problems beyond the paper's, each
-    cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale; a cell
-    outside that table gets the scale's, and ``episodes`` overrides them all).
+    cell with its own episodes (:data:`BEYOND_EPISODES`, a tenth at the quick scale; a
+    corrupted problem its base's; a cell outside that table gets the scale's, and
+    ``episodes`` overrides them all).
     ``study="injection"``: :data:`INJECTION_METHODS` on the paper's problems (the scale's
     variants and episodes) and the ``beyond`` study's cells (theirs).
     ``study="dqn"``: :data:`DQN_METHODS` on the paper's problems.
     ``study="robustness"``: :data:`ROBUSTNESS_METHODS` on cart pole and a maze
-    (:data:`ROBUSTNESS_PROBLEMS`, or ``problems``, a ``beyond`` study's cell with its
-    episodes) with the true utility and each of :data:`ROBUSTNESS_CORRUPTIONS` (quick:
-    :data:`ROBUSTNESS_QUICK_METHODS` and :data:`ROBUSTNESS_QUICK_CORRUPTIONS`)."""
+    (:data:`ROBUSTNESS_PROBLEMS`, or ``problems``: a ``beyond`` study's problem with that
+    study's variants and episodes) with the true utility and each of
+    :data:`ROBUSTNESS_CORRUPTIONS` (quick: :data:`ROBUSTNESS_QUICK_METHODS` and
+    :data:`ROBUSTNESS_QUICK_CORRUPTIONS`)."""
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; expected one of {', '.join(SCALES)}")
     if study not in STUDIES:
@@ -462,12 +475,12 @@ def scale_spec(
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     elif study == "robustness":
         corruptions = ROBUSTNESS_QUICK_CORRUPTIONS if quick else ROBUSTNESS_CORRUPTIONS
-        chosen = _corrupted(problems or tuple(ROBUSTNESS_PROBLEMS), scale, corruptions)
-        cell_episodes = _beyond(quick)[1]  # a beyond study's cell, chosen, runs its episodes
+        beyond, cell_episodes = _beyond(quick)  # a beyond problem: that study's cells
+        chosen = _corrupted(problems or tuple(ROBUSTNESS_PROBLEMS), scale, corruptions, beyond)
     else:
         chosen = default_problems(problems or PAPER_PROBLEMS, scale)
     chosen = _with_variants(chosen, variants)
-    running = {(name.partition(SEPARATOR)[0], v) for name, vs in chosen.items() for v in vs}
+    running = {(n, v) for name, vs in chosen.items() for v in vs for n in _named(name)}
     cell_episodes = {cell: e for cell, e in cell_episodes.items() if cell in running}
     if not methods and study != "paper":
         quick_robustness = study == "robustness" and quick
