@@ -167,24 +167,14 @@ def robustness_grids(cells: list[Cell], preset: str) -> list[tuple]:
             },
             key=method_order,
         )
-        grids = {}
-        for measure, start, end in FIGURE_MEASURES:
-            grid = [
-                [
-                    _mean_difference(find(cells, base, m, preset, variant), ppo, start, end)
-                    for m in methods
-                ]
-            ]
-            grid += [
-                [
-                    _mean_difference(
-                        _cell_or_repeated(cells, name, m, preset, variant)[0], ppo, start, end
-                    )
-                    for m in methods
-                ]
-                for name in wrong
-            ]
-            grids[measure] = np.array(grid)
+        table = [
+            [_cell_or_repeated(cells, name, m, preset, variant)[0] for m in methods]
+            for name in (base, *wrong)
+        ]
+        grids = {
+            measure: np.array([[_mean_difference(c, ppo, start, end) for c in r] for r in table])
+            for measure, start, end in FIGURE_MEASURES
+        }
         rows = ["true utility", *(split_corruption(name)[1] for name in wrong)]
         out.append((base, variant, grids, rows, methods))
     return out

@@ -84,9 +84,10 @@ class GridSpec:
             _check_runs_somewhere(method, problems, self.presets)
 
     def episodes_of(self, problem: str, variant: int | None) -> int:
-        base = problem.partition(SEPARATOR)[0]
-        own = self.cell_episodes.get((problem, variant))
-        return own if own is not None else self.cell_episodes.get((base, variant), self.episodes)
+        for name in _named(problem):
+            if (name, variant) in self.cell_episodes:
+                return self.cell_episodes[name, variant]
+        return self.episodes
 
     def methods_on(
         self, problem: Problem, variant: int | None, preset: str = "paper"
