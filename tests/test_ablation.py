@@ -30,19 +30,24 @@ def _write(path, returns, weights=None):
 
 @pytest.mark.slow
 def test_the_summary_on_known_runs(tmp_path):
-    """PPO returns 0 throughout; softmax T = 0.5 with the 10,000-step decay returns 1 for the
-    first 50 episodes and 3 after; the linear prior with 2,500 steps 2 throughout."""
+    """PPO returns 0 for the first 50 episodes and 1 after; softmax T = 0.5 with the 10,000-step
+    decay returns 1 for the first 50 episodes and 3 after; the linear prior with 2,500 steps 2
+    throughout."""
     runs, episodes = 6, 100
-    _write(tmp_path / "cartpole-ppo.npz", np.zeros((runs, episodes)))
+    ppo = np.concatenate([np.zeros((runs, 50)), np.ones((runs, 50))], axis=1)
+    _write(tmp_path / "cartpole-ppo.npz", ppo)
     late = np.concatenate([np.ones((runs, 50)), np.full((runs, 50), 3.0)], axis=1)
     _write(tmp_path / "cartpole-softmax-T0.5-decay10000.npz", late)
     _write(tmp_path / "cartpole-linear-decay2500.npz", np.full((runs, episodes), 2.0))
     table, figure = ablation.summarise("cartpole", tmp_path)
     lines = table.splitlines()
-    assert lines[2] == (
+    assert lines[0] == (
+        "PPO on the same seeds: first 50 0.00 [0.00, 0.00], last 50 1.00 [1.00, 1.00]."
+    )
+    assert lines[4] == (
         "| softmax | 0.5 | 10,000 | 1.00 [1.00, 1.00] | 3.00 [3.00, 3.00] | 0.00 [0.00, 0.00] |"
     )
-    assert lines[3] == (
+    assert lines[5] == (
         "| linear | - | 2,500 | 2.00 [2.00, 2.00] | 2.00 [2.00, 2.00] | 0.00 [0.00, 0.00] |"
     )
     assert figure is not None and figure.exists() and figure.name == "ablation-cartpole.png"

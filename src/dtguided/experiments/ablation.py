@@ -7,8 +7,9 @@ DT-guided PPO (the ``paper`` preset, every other setting unchanged) runs at ever
 :data:`TEMPERATURES` x :data:`DECAYS` with the softmax prior, and at every decay with the linear
 prior (which has no temperature), beside PPO on the same seeds; each setting's runs are kept in
 ``OUT/{problem}-{setting}.npz`` as they finish, so an interrupted ablation resumes. The summary
-gives, per setting, the early gain over PPO (first 50 episodes), the final return (last 50) and
-the withdrawal dip, each with its 95% CI, and draws them as heat maps (``docs/robustness.md``).
+gives PPO's first and last 50 episodes and, per setting, the early gain over PPO (first 50),
+the final return (last 50) and the withdrawal dip, each with its 95% CI, and draws them as heat
+maps (``docs/robustness.md``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ DECAYS = (2_500, 5_000, 10_000, 20_000, 40_000)
 PROBLEMS = {"cartpole": None, "maze": 5}
 #: The summary's measures of a setting, beside PPO on the same seeds (:func:`measures`).
 MEASURES = ("early gain (first 50)", "final return (last 50)", "withdrawal dip")
+#: The episodes of the early and the final measure: the first 50 and the last 50.
+WINDOWS = ((0, 50), (-50, None))
 
 
 @dataclass(frozen=True)
@@ -78,11 +81,16 @@ def run(problem: str, name: str, method, seeds: int, episodes: int, out: Path) -
 
 def measures(path: Path, baseline: Path) -> tuple[Estimate, Estimate, Estimate]:
     """A setting's early gain over PPO (paired by seed), final return and withdrawal dip."""
+    early_window, final_window = WINDOWS
     with np.load(path) as runs, np.load(baseline) as ppo:
         returns, weights = runs["returns"], runs["guidance_weights"]
-        early = window_means(returns, 0, 50) - window_means(ppo["returns"], 0, 50)
-        final = window_means(returns, -50, None)
+        early = window_means(returns, *early_window) - window_means(ppo["returns"], *early_window)
+        final = window_means(returns, *final_window)
         return bootstrap_mean(early), bootstrap_mean(final), bootstrap_dip(returns, weights)
+
+
+def _shown(estimate: Estimate) -> str:
+    return f"{estimate.mean:.2f} [{estimate.low:.2f}, {estimate.high:.2f}]"
 
 
 def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
@@ -95,12 +103,16 @@ def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
     if not baseline.exists() or not found:
         return f"{problem}: nothing measured yet", None
     table = {s: measures(out / f"{problem}-{s.name}.npz", baseline) for s in found}
+    with np.load(baseline) as ppo:
+        first, last = (bootstrap_mean(window_means(ppo["returns"], *w)) for w in WINDOWS)
     lines = [
+        f"PPO on the same seeds: first 50 {_shown(first)}, last 50 {_shown(last)}.",
+        "",
         f"| prior | T | decay (steps) | {' | '.join(MEASURES)} |",
         "|---" * (3 + len(MEASURES)) + "|",
     ]
     for s, values in table.items():
-        shown = " | ".join(f"{e.mean:.2f} [{e.low:.2f}, {e.high:.2f}]" for e in values)
+        shown = " | ".join(_shown(e) for e in values)
         temperature = "-" if s.prior == "linear" else f"{s.temperature:g}"
         lines.append(f"| {s.prior} | {temperature} | {s.decay:,} | {shown} |")
     grids = {}
