@@ -33,8 +33,6 @@ DECAYS = (2_500, 5_000, 10_000, 20_000, 40_000)
 PROBLEMS = {"cartpole": None, "maze": 5}
 #: The summary's measures of a setting, beside PPO on the same seeds (:func:`measures`).
 MEASURES = ("early gain (first 50)", "final return (last 50)", "withdrawal dip")
-#: The episodes of the early and the final measure: the first 50 and the last 50.
-WINDOWS = ((0, 50), (-50, None))
 
 
 @dataclass(frozen=True)
@@ -79,14 +77,18 @@ def run(problem: str, name: str, method, seeds: int, episodes: int, out: Path) -
     return path
 
 
+def first_and_last(returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's mean return over its first 50 and over its last 50 episodes."""
+    return window_means(returns, 0, 50), window_means(returns, -50, None)
+
+
 def measures(path: Path, baseline: Path) -> tuple[Estimate, Estimate, Estimate]:
     """A setting's early gain over PPO (paired by seed), final return and withdrawal dip."""
-    early_window, final_window = WINDOWS
     with np.load(path) as runs, np.load(baseline) as ppo:
         returns, weights = runs["returns"], runs["guidance_weights"]
-        early = window_means(returns, *early_window) - window_means(ppo["returns"], *early_window)
-        final = window_means(returns, *final_window)
-        return bootstrap_mean(early), bootstrap_mean(final), bootstrap_dip(returns, weights)
+        first, last = first_and_last(returns)
+        early = first - first_and_last(ppo["returns"])[0]
+        return bootstrap_mean(early), bootstrap_mean(last), bootstrap_dip(returns, weights)
 
 
 def _shown(estimate: Estimate) -> str:
@@ -104,7 +106,7 @@ def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
         return f"{problem}: nothing measured yet", None
     table = {s: measures(out / f"{problem}-{s.name}.npz", baseline) for s in found}
     with np.load(baseline) as ppo:
-        first, last = (bootstrap_mean(window_means(ppo["returns"], *w)) for w in WINDOWS)
+        first, last = map(bootstrap_mean, first_and_last(ppo["returns"]))
     lines = [
         f"PPO on the same seeds: first 50 {_shown(first)}, last 50 {_shown(last)}.",
         "",
