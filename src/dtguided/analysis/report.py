@@ -87,14 +87,6 @@ class Section:
     figures: list[Path] = field(default_factory=list)
 
 
-def _fmt(estimate: Estimate, digits: int = 2) -> str:
-    return f"{estimate.mean:.{digits}f} [{estimate.low:.{digits}f}, {estimate.high:.{digits}f}]"
-
-
-def _pct(estimate: Estimate) -> str:
-    return f"{estimate.mean:+.0%} [{estimate.low:+.0%}, {estimate.high:+.0%}]"
-
-
 def _not_loaded(problem: str, what: str) -> str:
     return (
         f"{problem_label(problem)}: {what} skipped, its plugin is not loaded here "
@@ -131,7 +123,7 @@ def _dip_table(cells: list[Cell], problem: str, preset: str) -> Table:
                 if cell is None
                 else bootstrap_dip(cell.returns, cell.guidance_weights, DIP_WINDOW)
             )
-            row.append("-" if dip is None else _fmt(dip))
+            row.append("-" if dip is None else dip.text())
         rows.append(row)
     caption = (
         f"Withdrawal dip [95% CI over seeds]: the largest drop of the mean curve's "
@@ -160,7 +152,7 @@ def _mean_table(cells: list[Cell], problem: str, preset: str) -> Table:
                 value = paper[method].get(variant)
                 row.append("-" if value is None else f"{value:.2f}")
             cell = find(cells, problem, method, preset, variant)
-            row.append("-" if cell is None else _fmt(bootstrap_mean(cell.run_means())))
+            row.append("-" if cell is None else bootstrap_mean(cell.run_means()).text())
         rows.append(row)
     return Table(header, rows, _mean_caption(problem, variants_of(cells)))
 
@@ -181,7 +173,7 @@ def _curve_table(cells: list[Cell], problem: str) -> Table | None:
         values = paper.get(cell.method)
         for i, e in enumerate(points):
             window = cell.returns[:, e : e + WINDOW].mean(axis=1)
-            row += [str(values[i]) if values else "-", _fmt(bootstrap_mean(window), 1)]
+            row += [str(values[i]) if values else "-", bootstrap_mean(window).text(".1f")]
         rows.append(row)
     caption = (
         f"Fig. 2's read-off points. Ours: mean return over episodes [e, e+{WINDOW}) with a 95% "
@@ -217,9 +209,9 @@ def _phases_table(
             row = [_row_label(problem, variant), method_label(method)]
             for _, start, end in PHASES:
                 ours = window_means(cell.returns, start, end)
-                row.append(_fmt(bootstrap_mean(ours)))
+                row.append(bootstrap_mean(ours).text())
                 if base is not None and np.array_equal(base.seeds, cell.seeds):
-                    row.append(_fmt(bootstrap_mean(ours - window_means(base.returns, start, end))))
+                    row.append(bootstrap_mean(ours - window_means(base.returns, start, end)).text())
                 else:
                     row.append("-")
             rows.append(row)
@@ -317,7 +309,7 @@ def _gain(treated: np.ndarray, baseline: np.ndarray, bounds) -> tuple[Estimate |
     if bootstrap_mean(baseline).low - worst < GAIN_FLOOR * (best - worst):
         return None, "n/a"
     gain = paired_relative_gain(treated, baseline, worst)
-    return gain, _pct(gain)
+    return gain, gain.text("+.0%")
 
 
 def _pair_row(guided: Cell, base: Cell) -> tuple[list[str], list[Estimate | None]]:
@@ -327,7 +319,7 @@ def _pair_row(guided: Cell, base: Cell) -> tuple[list[str], list[Estimate | None
     for initial in (True, False):
         treated, baseline = _phase(guided.returns, initial), _phase(base.returns, initial)
         gain, text = _gain(treated, baseline, bounds)
-        row += [_fmt(bootstrap_mean(treated - baseline)), text]
+        row += [bootstrap_mean(treated - baseline).text(), text]
         gains.append(gain)
     return row, gains
 
@@ -408,7 +400,7 @@ def _verdict(phase: str, gains: list[tuple[Estimate, str]], claimed: float) -> s
         finding = (
             f"our interval contains the paper's 'up to {claimed:.0%}': consistent, not rejected"
         )
-    return f"{phase}: the largest gain is {_pct(best)} ({name}); {finding}."
+    return f"{phase}: the largest gain is {best.text('+.0%')} ({name}); {finding}."
 
 
 def _interval(point, interval) -> str:

@@ -52,7 +52,7 @@ def _difference(cell: Cell | None, reference: Cell | None, start: int, end: int 
     gap = bootstrap_mean(
         window_means(cell.returns, start, end) - window_means(reference.returns, start, end)
     )
-    return f"{gap.mean:+.2f} [{gap.low:+.2f}, {gap.high:+.2f}]"
+    return gap.text("+.2f")
 
 
 def _cell_or_repeated(
@@ -220,7 +220,7 @@ def _kept_gain(adaptive: Cell, fixed: Cell, ppo: Cell) -> str:
         return "n/a (no early gain to keep)"
     kept = paired_gain_share(*first)
     verdict = "met" if kept.mean >= KEPT_GAIN else "not met"
-    return f"{kept.mean:.0%} [{kept.low:.0%}, {kept.high:.0%}]: {verdict}"
+    return f"{kept.text('.0%')}: {verdict}"
 
 
 def _final(cell: Cell | None, ppo: Cell, bound) -> str:
@@ -230,7 +230,7 @@ def _final(cell: Cell | None, ppo: Cell, bound) -> str:
     last = window_means(cell.returns, -50, None)
     gap = bootstrap_mean(last - window_means(ppo.returns, -50, None))
     within = "within" if bound.low <= last.mean() <= bound.high else "outside"
-    return f"{last.mean():.2f} ({within}; {gap.mean:+.2f} [{gap.low:+.2f}, {gap.high:+.2f}])"
+    return f"{last.mean():.2f} ({within}; {gap.text('+.2f')})"
 
 
 def goals_table(cells: list[Cell], preset: str) -> tuple[str, list[str], list] | None:
@@ -253,7 +253,7 @@ def goals_table(cells: list[Cell], preset: str) -> tuple[str, list[str], list] |
             [
                 cell_name(base, variant),
                 _kept_gain(adaptive, fixed, ppo) if _paired(adaptive, fixed, ppo) else "-",
-                f"{bound.mean:.2f} [{bound.low:.2f}, {bound.high:.2f}]",
+                bound.text(),
                 _final(wrong_adaptive, ppo, bound),
                 _final(at(wrong, FIXED_METHOD), ppo, bound),
             ]

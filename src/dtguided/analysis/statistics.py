@@ -13,8 +13,13 @@ class Estimate:
     low: float
     high: float
 
+    def text(self, spec: str = ".2f") -> str:
+        """``mean [low, high]``, each in the format ``spec`` (``"+.2f"``, ``".0%"``), as the
+        report and the summaries print it."""
+        return f"{self.mean:{spec}} [{self.low:{spec}}, {self.high:{spec}}]"
+
     def __str__(self) -> str:
-        return f"{self.mean:.3f} [{self.low:.3f}, {self.high:.3f}]"
+        return self.text(".3f")
 
 
 def bootstrap_mean(

@@ -91,10 +91,6 @@ def measures(path: Path, baseline: Path) -> tuple[Estimate, Estimate, Estimate]:
         return bootstrap_mean(early), bootstrap_mean(last), bootstrap_dip(returns, weights)
 
 
-def _shown(estimate: Estimate) -> str:
-    return f"{estimate.mean:.2f} [{estimate.low:.2f}, {estimate.high:.2f}]"
-
-
 def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
     """A markdown table of every setting measured so far, and the heat maps' figure."""
     from dtguided.analysis.figures import heat_maps
@@ -108,13 +104,13 @@ def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
     with np.load(baseline) as ppo:
         first, last = map(bootstrap_mean, first_and_last(ppo["returns"]))
     lines = [
-        f"PPO on the same seeds: first 50 {_shown(first)}, last 50 {_shown(last)}.",
+        f"PPO on the same seeds: first 50 {first.text()}, last 50 {last.text()}.",
         "",
         f"| prior | T | decay (steps) | {' | '.join(MEASURES)} |",
         "|---" * (3 + len(MEASURES)) + "|",
     ]
     for s, values in table.items():
-        shown = " | ".join(_shown(e) for e in values)
+        shown = " | ".join(e.text() for e in values)
         temperature = "-" if s.prior == "linear" else f"{s.temperature:g}"
         lines.append(f"| {s.prior} | {temperature} | {s.decay:,} | {shown} |")
     grids = {}

@@ -174,13 +174,11 @@ def summarise(folder: Path, baseline: str = "ppo") -> str:
             gains = "-"
             if baseline in group and name != baseline:
                 gains = " / ".join(
-                    _pct(
-                        paired_relative_gain(
-                            np.asarray(r["window_means"][str(w)]),
-                            np.asarray(group[baseline]["window_means"][str(w)]),
-                            worst,
-                        )
-                    )
+                    paired_relative_gain(
+                        np.asarray(r["window_means"][str(w)]),
+                        np.asarray(group[baseline]["window_means"][str(w)]),
+                        worst,
+                    ).text("+.0%")
                     for w in WINDOWS
                 )
             m, d = r["mean"], r["dip"]
@@ -269,10 +267,6 @@ def compare_with_grid(store_folder: Path, folder: Path, variants: list[str]) -> 
 def _interval(estimate: dict, digits: int) -> str:
     mean, low, high = (f"{estimate[k]:.{digits}f}" for k in ("mean", "low", "high"))
     return f"{mean} [{low}, {high}]"
-
-
-def _pct(estimate) -> str:
-    return f"{estimate.mean:+.0%} [{estimate.low:+.0%}, {estimate.high:+.0%}]"
 
 
 def main(argv: list[str] | None = None) -> int:
