@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import duckdb
@@ -28,6 +29,7 @@ from dtguided.analysis.statistics import (
 from dtguided.experiments.grid import GridSpec, jobs, plan, run_grid
 from dtguided.experiments.jobs import expected_cost
 from dtguided.experiments.store import Store, StoreError
+from dtguided.problems import get_problem
 from dtguided.studies import get_study
 from dtguided.studies.beyond import EPISODES as BEYOND_EPISODES
 from dtguided.studies.beyond import METHODS as BEYOND_METHODS
@@ -246,6 +248,32 @@ def test_grid_runs_each_method_where_it_can():
     assert len(cells) == 10
     every = GridSpec(problems={"maze": (3,)}, methods=("il-ppo", "tl-ppo", "dt"))
     assert {job.method for job in jobs(every)} == {"il-ppo", "tl-ppo", "dt"}
+
+
+def test_an_arm_runs_as_its_base_with_its_changes_under_its_own_name():
+    from dtguided.experiments.jobs import cell_key, setting
+
+    arms = {"dt-ppo+current": {"update_guidance": "current"}}
+    spec = GridSpec(problems={"cartpole": (None,)}, methods=("ppo", "dt-ppo+current"), arms=arms)
+    by_method = {job.method: job for job in jobs(spec)}
+    assert sorted(by_method) == ["dt-ppo+current", "ppo"]
+    job = by_method["dt-ppo+current"]
+    assert job.options == (("update_guidance", "current"),)
+    assert setting(job)[2].update_guidance == "current"
+    key = cell_key(job, None)
+    base = cell_key(replace(job, method="dt-ppo", options=()), None)
+    assert key.method == "dt-ppo+current" and key.hash != base.hash
+    # methods None: an arm runs wherever its base does.
+    every = GridSpec(problems={"cartpole": (None,)}, arms=arms)
+    assert "dt-ppo+current" in every.methods_on(get_problem("cartpole"), None)
+    with pytest.raises(ValueError, match="unknown arm 'dt-ppo\\+stored'"):
+        GridSpec(methods=("dt-ppo+stored",), arms=arms)
+    with pytest.raises(ValueError, match="changes \\['warp'\\], not fields of dt-ppo"):
+        GridSpec(arms={"dt-ppo+fast": {"warp": 9}})
+    with pytest.raises(ValueError, match="an arm's name is METHOD\\+NAME"):
+        GridSpec(arms={"dt-ppo": {"update_guidance": "current"}})
+    with pytest.raises(ValueError, match="is an arm"):
+        configure("dt-ppo+current", get_problem("cartpole"))
 
 
 def test_cells_with_their_own_episodes_run_as_their_own_jobs():

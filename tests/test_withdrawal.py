@@ -139,20 +139,106 @@ def test_the_authors_update_differs_from_the_stored_term():
     assert not np.array_equal(runs["stored"].returns, runs["current"].returns)
 
 
-@pytest.mark.slow
-def test_the_study_writes_records_and_a_summary(tmp_path):
-    from dtguided.studies.withdrawal import main
+def _cell(method: str, returns: np.ndarray, weights: np.ndarray | None = None):
+    from dtguided.analysis.results import Cell
 
-    args = ["--seeds", "2", "--episodes", "12", "--checkpoints", "6"]
-    args += ["--evaluation-episodes", "2", "--variants", "ppo,stored", "--out", str(tmp_path)]
-    assert main(args) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "cartpole-paper-ppo.json",
-        "cartpole-paper-ppo.npz",
-        "cartpole-paper-stored.json",
-        "cartpole-paper-stored.npz",
+    weights = np.zeros_like(returns) if weights is None else weights
+    seeds = np.arange(returns.shape[0])
+    return Cell("cartpole", None, method, "paper", seeds, returns, weights)
+
+
+@pytest.mark.slow
+def test_the_withdrawal_section_on_known_cells(tmp_path):
+    """PPO returns 10 throughout; the stored arm 40 for its first 50 episodes and 60 after, its
+    guidance weight 1 to episode 20 then 0; its network alone returns 30 + seed at episode 40
+    and 50 at 80 (a 10-episode evaluation each)."""
+    import pandas as pd
+
+    from dtguided.studies import get_study
+
+    runs, episodes = 4, 160
+    ppo = _cell("ppo", np.full((runs, episodes), 10.0))
+    returns = np.concatenate([np.full((runs, 50), 40.0), np.full((runs, 110), 60.0)], axis=1)
+    weights = np.concatenate([np.ones((runs, 20)), np.zeros((runs, 140))], axis=1)
+    stored = _cell("dt-ppo+stored", returns, weights)
+    rows = []
+    for seed in range(runs):
+        for checkpoint, value in ((40, 30.0 + seed), (80, 50.0)):
+            for episode in range(10):
+                rows.append(
+                    (
+                        "cartpole",
+                        None,
+                        "dt-ppo+stored",
+                        "paper",
+                        seed,
+                        checkpoint,
+                        0.0,
+                        False,
+                        episode,
+                        value,
+                        100,
+                    )
+                )
+    columns = [
+        "problem",
+        "variant",
+        "method",
+        "preset",
+        "seed",
+        "checkpoint",
+        "guidance_weight",
+        "greedy",
+        "episode",
+        "return",
+        "length",
     ]
-    with np.load(tmp_path / "cartpole-paper-stored.npz") as arrays:
-        assert arrays["returns"].shape == (2, 12) and arrays["network_alone_6"].shape == (2,)
-    assert main(["--summarise", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "withdrawal-cartpole-paper.png").stat().st_size > 1000
+    evaluations = pd.DataFrame(rows, columns=columns)
+    study = get_study("withdrawal")
+    assert study.sections([ppo, stored], evaluations, "original-code", tmp_path) == []
+    (section,) = study.sections([ppo, stored], evaluations, "paper", tmp_path)
+    table = section.tables[0]
+    assert table.header[:9] == ["arm", *(f"ep. {e}" for e in range(0, 160, 20))]
+    ppo_row, stored_row = table.rows
+    assert ppo_row[1:9] == ["10"] * 8 and ppo_row[-2:] == ["-", "-"]
+    # ep. 40: the mean of episodes 40..59, 10 at 40 and 10 at 60.
+    assert stored_row[1:9] == ["40", "40", "50", "60", "60", "60", "60", "60"]
+    assert stored_row[0] == "DT-guided PPO [stored]"
+    mean = (50 * 40 + 110 * 60) / 160
+    assert stored_row[9] == f"{mean:.1f} [{mean:.1f}, {mean:.1f}]"
+    assert stored_row[10] == "0.0 [0.0, 0.0]"  # the curve never drops
+    assert stored_row[11] == "32, 50"  # 30 + the mean seed 1.5, rounded
+    firsts = [(40 * min(w, 50) + 60 * max(w - 50, 0)) / w for w in (50, 100, 150)]
+    gains = [(first - 10) / 10 for first in firsts]  # over PPO's 10, above the worst 0
+    assert stored_row[12] == " / ".join(f"{g:+.0%} [{g:+.0%}, {g:+.0%}]" for g in gains)
+    assert section.figures[0].name == "withdrawal-cartpole-paper.png"
+
+
+@pytest.mark.slow
+def test_an_arm_is_its_base_method_with_its_changes_and_its_probes_resume(tmp_path):
+    """An arm's cell is the method trained with the arm's changes (bitwise), stored under the
+    arm's name; a probe evaluates its saved agents once, as ``evaluate`` does."""
+    from dtguided.experiments.artifacts import find_agents
+    from dtguided.experiments.evaluation import Probe, evaluate, run_probes
+    from dtguided.experiments.grid import GridSpec, run_grid
+    from dtguided.experiments.store import Store
+    from dtguided.studies.withdrawal import ARMS
+
+    arm = "dt-ppo+stored"
+    spec = GridSpec(
+        seeds=(0, 1), episodes=12, problems={"cartpole": (None,)}, methods=(arm,), arms=ARMS
+    )
+    probe = Probe((6,), guidance_weight=0.0, episodes=2)
+    with Store(tmp_path) as store:
+        run_grid(spec, store, checkpoints=6)
+        (cell,) = store.cells().itertuples()
+        assert cell.method == arm
+        assert run_probes(tmp_path, store, (probe,), on_cell=lambda _: None) == 1
+        assert run_probes(tmp_path, store, (probe,), on_cell=lambda _: None) == 0
+        stored = store.cell_episodes("cartpole", None, arm, "paper")["return"]
+        probed = store.evaluations()
+    expected = train(paper_runs("cartpole", "dt-ppo", [0, 1], 12, **ARMS[arm]))
+    np.testing.assert_array_equal(stored.reshape(2, 12), expected.returns)
+    (saved,) = find_agents(tmp_path)
+    alone = evaluate(saved, 2, guidance_weight=0.0, checkpoint=6)
+    np.testing.assert_array_equal(probed["return"].to_numpy().reshape(2, 2), alone.returns)

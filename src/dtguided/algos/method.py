@@ -348,15 +348,33 @@ def method_names() -> tuple[str, ...]:
     return tuple(_METHODS)
 
 
+#: Between a method's name and an arm's: ``dt-ppo+current`` is an *arm* of DT-guided PPO, the
+#: method as a preset configures it with the changes to its fields that a study names
+#: ``current`` (``GridSpec.arms``). An arm is a method for the grid, the store and the report,
+#: with its base's class, label and version; its changes travel with its jobs.
+ARM_SEPARATOR = "+"
+
+
+def split_arm(name: str) -> tuple[str, str | None]:
+    """A method's name as (its base method, its arm or None): ``("dt-ppo", "current")``."""
+    base, _, arm = name.partition(ARM_SEPARATOR)
+    return base, arm or None
+
+
 def get_method(name: str) -> type[Method]:
-    if name not in _METHODS:
+    """The registered method ``name`` (an arm's: its base's class)."""
+    base = split_arm(name)[0]
+    if base not in _METHODS:
         raise ValueError(
-            f"unknown method {name!r}; expected one of {', '.join(_METHODS)} (a method of your "
+            f"unknown method {base!r}; expected one of {', '.join(_METHODS)} (a method of your "
             "own: register it in a module loaded with --plugin)"
         )
-    return _METHODS[name]
+    return _METHODS[base]
 
 
 def configure(name: str, problem: Source, preset: str = "paper") -> Method:
-    """The method ``name`` as ``preset`` configures it on ``problem``."""
+    """The method ``name`` as ``preset`` configures it on ``problem`` (an arm's changes are
+    its study's: ``experiments.jobs.configured`` applies them)."""
+    if split_arm(name)[1] is not None:
+        raise ValueError(f"{name!r} is an arm: configure its base method and apply its changes")
     return get_method(name).configure(problem, preset)

@@ -61,8 +61,11 @@ def _curves(ax, cells: list[Cell], title: str) -> None:
     ax.grid(alpha=0.3)
 
 
-def learning_curves(cells: list[Cell], folder: Path, problem: str, preset: str) -> list[Path]:
-    """Figs. 2 and 3: ``curves-{problem}-{preset}``, one panel per variant of the problem."""
+def learning_curves(
+    cells: list[Cell], folder: Path, problem: str, preset: str, name: str | None = None
+) -> list[Path]:
+    """Figs. 2 and 3: ``curves-{problem}-{preset}`` (or ``name``), one panel per variant of
+    the problem."""
     cells = select(cells, problem, preset)
     if not cells:
         return []
@@ -83,7 +86,7 @@ def learning_curves(cells: list[Cell], folder: Path, problem: str, preset: str) 
         "episodes, 95% bootstrap band"
     )
     fig.tight_layout()
-    return _save(fig, folder, f"curves-{problem}-{preset}")
+    return _save(fig, folder, name or f"curves-{problem}-{preset}")
 
 
 def _grouped_bars(ax, table: Bars, variants: list[int | None], axis: str) -> None:

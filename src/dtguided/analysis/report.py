@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import html
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -633,11 +634,18 @@ def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[st
     )
 
 
-def build(store: Store, folder: Path) -> list[Section]:
+#: A study's sections of a report (``studies.Study.sections``): ``(cells, evaluations,
+#: preset, folder) -> sections``, called per preset; none where the store holds nothing of it.
+SectionsOf = Callable[[list[Cell], pd.DataFrame, str, Path], list[Section]]
+
+
+def build(store: Store, folder: Path, extra: Sequence[SectionsOf] = ()) -> list[Section]:
     """The report's sections (writing its figures into ``folder``): setup, then per preset
-    one section per problem, the headline claims and rliable's aggregates, then the cost."""
+    one section per problem, the headline claims, rliable's aggregates, the robustness
+    section and the ``extra`` sections (the studies'), then the cost."""
     load_recorded_plugins(store)  # labels, ranges and gains of the user's problems too
     cells = load_cells(store)
+    evaluations = store.evaluations() if extra else pd.DataFrame()
     cell_table = store.cells()
     presets = sorted({c.preset for c in cells}, key=preset_order)
     sections = [_setup_section(cells, cell_table, presets)]
@@ -646,12 +654,14 @@ def build(store: Store, folder: Path) -> list[Section]:
     for preset in presets:
         problems = _problems([c for c in cells if c.preset == preset])
         sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
-        extra = (
+        shown = (
             _claims_section(cells, preset),
             _rliable_section(cells, preset, folder),
             _robustness_section(cells, preset, folder),
         )
-        sections += [s for s in extra if s is not None]
+        sections += [s for s in shown if s is not None]
+        for sections_of in extra:
+            sections += sections_of(cells, evaluations, preset, folder)
     cold = _cold_start_section(cells, cell_table, folder)
     sections += [cold] if cold is not None else []
     sections.append(_cost_section(cell_table))
@@ -756,15 +766,17 @@ def to_html(sections: list[Section]) -> str:
     return "\n".join(parts)
 
 
-def write_report(folder: Path, source: Path | None = None) -> list[Path]:
+def write_report(
+    folder: Path, source: Path | None = None, extra: Sequence[SectionsOf] = ()
+) -> list[Path]:
     """Figures, ``report.md`` and ``report.html`` in ``folder``, from its results store (or
     its archive, ``export --format archive``), or from the store in ``source`` where given
-    (an archive already restored)."""
+    (an archive already restored); with the ``extra`` sections (the studies')."""
     if source is None:
         with opened_source(folder) as opened:
-            return write_report(folder, opened)
+            return write_report(folder, opened, extra)
     with Store(source, read_only=True) as store:
-        sections = build(store, folder)
+        sections = build(store, folder, extra)
     markdown, page = folder / "report.md", folder / "report.html"
     markdown.write_text(to_markdown(sections))
     page.write_text(to_html(sections))

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 import dtguided.problems  # noqa: F401 (registers the paper's problems)
-from dtguided.algos.method import Method, get_method, method_names, reads_utility
+from dtguided.algos.method import Method, get_method, method_names, reads_utility, split_arm
 from dtguided.algos.presets import PRESETS
 from dtguided.analysis import paper_values
 from dtguided.problems.problem import SEPARATOR, find_problem, problem_names
@@ -27,6 +27,11 @@ if TYPE_CHECKING:
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
 #: (none is a built-in method's colour: ``tests/test_report.py``).
 FALLBACK_COLOURS = ("navy", "teal", "salmon", "darkkhaki", "chocolate")
+#: Colours of arms (``dt-ppo+current``), apart from their base's, by a checksum of the name.
+ARM_COLOURS = tuple(
+    f"tab:{c}"
+    for c in ("blue", "orange", "green", "red", "purple", "brown", "pink", "gray", "olive", "cyan")
+)
 
 
 def _method(name: str) -> type[Method] | None:
@@ -37,9 +42,13 @@ def _method(name: str) -> type[Method] | None:
 
 
 def method_label(name: str) -> str:
-    """The method's legend label; its name where it is not registered here."""
+    """The method's legend label (an arm's: its base's, with the arm: ``DT-guided PPO
+    [current]``); its name where it is not registered here."""
     method = _method(name)
-    return name if method is None else method.label
+    if method is None:
+        return name
+    arm = split_arm(name)[1]
+    return method.label if arm is None else f"{method.label} [{arm}]"
 
 
 def method_baseline(name: str) -> str | None:
@@ -62,9 +71,10 @@ def method_colour(name: str) -> str:
     """The method's registered colour; else one of the fallback colours chosen by a checksum of
     its name, so a name keeps its colour across figures, reports and processes."""
     method = _method(name)
-    if method is not None and method.colour is not None:
+    if method is not None and method.colour is not None and split_arm(name)[1] is None:
         return method.colour
-    return FALLBACK_COLOURS[zlib.crc32(name.encode()) % len(FALLBACK_COLOURS)]
+    palette = FALLBACK_COLOURS if split_arm(name)[1] is None else ARM_COLOURS
+    return palette[zlib.crc32(name.encode()) % len(palette)]
 
 
 def method_hatch(name: str) -> str:
@@ -73,9 +83,11 @@ def method_hatch(name: str) -> str:
 
 
 def method_order(name: str) -> tuple[int, int, str]:
-    """Sort key: registration order (the paper's legend order), then unregistered by name."""
+    """Sort key: registration order (the paper's legend order), each method followed by its
+    arms (by name), then unregistered methods by name."""
     names = method_names()
-    return (0, names.index(name), "") if name in names else (1, 0, name)
+    base, arm = split_arm(name)
+    return (0, names.index(base), arm or "") if base in names else (1, 0, name)
 
 
 def problem_order(name: str) -> tuple[int, int, str]:

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from dtguided.algos.method import method_names
+from dtguided.algos.method import method_names, split_arm
 from dtguided.algos.presets import PRESETS
 from dtguided.experiments.grid import SCALES
 from dtguided.problems.problem import Problem, problem_names
@@ -60,6 +60,13 @@ def names_of(known: Callable[[], tuple[str, ...]], what: str) -> Callable[[str],
         return names
 
     return parse
+
+
+def method_names_of(text: str) -> tuple[str, ...]:
+    """Registered methods, or arms of them (``dt-ppo+current``: the study checks its own)."""
+    names = tuple(n for n in text.split(",") if n)
+    names_of(method_names, "method")(",".join(split_arm(n)[0] for n in names) or text)
+    return names
 
 
 def problem_name(text: str) -> str:
@@ -165,9 +172,10 @@ def add_grid_options(command, scale_default: str | None = "quick") -> None:
     )
     command.add_argument(
         "--agents",
-        type=names_of(method_names, "method"),
+        type=method_names_of,
         metavar="METHODS",
-        help=f"comma-separated subset of {','.join(method_names())}",
+        help=f"comma-separated subset of {','.join(method_names())}, or of the study's arms "
+        "(METHOD+ARM, e.g. dt-ppo+current: 'dtguided list')",
     )
 
 

@@ -32,5 +32,10 @@ def list_registered(args: argparse.Namespace, parser: argparse.ArgumentParser) -
 
     print("studies (reproduce --study NAME):")
     for name in study_names():
-        print(f"  {name:<12} {get_study(name).summary}")
+        study = get_study(name)
+        print(f"  {name:<12} {study.summary}")
+        arms = study.arms("full")
+        if arms:
+            shown = ", ".join(arms) if len(arms) <= 12 else f"{', '.join(list(arms)[:3])}, ..."
+            print(f"  {'':<12} arms ({len(arms)}): {shown}")
     return 0

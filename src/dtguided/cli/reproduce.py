@@ -63,15 +63,20 @@ def add_reproduce(commands) -> None:
 
 def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dtguided.analysis.report import write_report
+    from dtguided.experiments.evaluation import run_probes
     from dtguided.experiments.executors import GridJobError
     from dtguided.experiments.grid import count_cells, run_grid
     from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.store import Store, StoreError
+    from dtguided.studies import get_study, report_sections
 
     args.out = args.out or Path("runs") / f"{args.study or 'paper'}-{args.scale}"
+    study = get_study(args.study or "paper")
     try:
         if args.checkpoints is not None and not args.networks:
             raise ValueError("--checkpoints keeps networks: it cannot go with --no-networks")
+        if args.networks and args.checkpoints is None:
+            args.checkpoints = study.checkpoints
         spec = grid_spec(args)
         check_output_dir(args.out)
         args.out.mkdir(parents=True, exist_ok=True)
@@ -106,6 +111,10 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
                 on_stale=bars.on_stale(args.keep_stale),
                 on_notice=warn,
             )
+            if args.networks:
+                run_probes(args.out, store, study.probes, lambda text: print(text, file=sys.stderr))
+            elif study.probes:
+                warn(f"--no-networks: the {study.name} study's probes of saved agents are skipped")
     except (ValueError, StoreError) as error:
         bars.close()
         fail(parser, str(error))
@@ -117,6 +126,6 @@ def _reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     if not args.report:
         print(f"stored the cells in {args.out}; 'dtguided report {args.out}' writes the report")
         return 0
-    paths = write_report(args.out)
+    paths = write_report(args.out, extra=report_sections())
     print(f"wrote {', '.join(str(p) for p in paths)} and the figures in {args.out}")
     return 0

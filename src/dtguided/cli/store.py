@@ -134,11 +134,12 @@ def _report(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dtguided.analysis.report import write_report
     from dtguided.experiments.provenance import stale_in
     from dtguided.experiments.store import Store, StoreError, opened_source
+    from dtguided.studies import report_sections
 
     folder = args.dir or Path("results") / args.study
     try:
         with opened_source(folder) as source:  # an archive restored once, for both
-            paths = write_report(folder, source)
+            paths = write_report(folder, source, report_sections())
             with Store(source, read_only=True) as store:
                 stale = stale_in(store)
     except StoreError as error:

@@ -32,7 +32,7 @@ import numpy as np
 
 from dtguided.algos.acting import Agent, Policy
 from dtguided.algos.checkpoints import Checkpoints, restore
-from dtguided.algos.method import configure
+from dtguided.algos.method import configure, split_arm
 from dtguided.experiments.store import STORE_NAME, CellData
 
 FORMAT = "dtguided-agents"
@@ -206,7 +206,7 @@ class SavedAgents:
         try:
             load_plugins(self.meta["plugins"])
             problem = get_problem(cell["problem"])
-            base = configure(cell["method"], problem, cell["preset"])
+            base = configure(split_arm(cell["method"])[0], problem, cell["preset"])
             options = [  # a dataclass option (a prior, a schedule) was saved as its fields
                 (name, type(getattr(base, name))(**value) if isinstance(value, dict) else value)
                 for name, value in self.meta["options"]

@@ -8,7 +8,9 @@ number of episodes only, not on which other runs are evaluated beside it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +18,9 @@ import numpy as np
 import pandas as pd
 
 from dtguided.algos.acting import Agent
-from dtguided.experiments.artifacts import SavedAgents
+from dtguided.algos.method import split_arm
+from dtguided.experiments.artifacts import AGENTS_FOLDER, SavedAgents, find_agents
+from dtguided.experiments.store import Store
 
 EVAL_STREAM = 0x6576616C  # "eval": keeps evaluation episodes apart from every training stream
 
@@ -81,3 +85,52 @@ def evaluate(
         np.stack([returns for returns, _ in played]),
         np.stack([lengths for _, lengths in played]),
     )
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What a study evaluates of its cells' saved agents once they are trained: each run at
+    ``checkpoints`` (those it kept), acting with the network fused at ``guidance_weight``
+    (0: the network alone; None: the method's own policy), on ``episodes`` fresh episodes;
+    the cells of ``methods`` only (arms by their base; None: every method that learns)."""
+
+    checkpoints: tuple[int, ...]
+    guidance_weight: float | None = 0.0
+    episodes: int = 10
+    greedy: bool = False
+    methods: tuple[str, ...] | None = None
+
+    def wants(self, saved: SavedAgents) -> bool:
+        method = saved.meta["cell"]["method"]
+        return self.methods is None or split_arm(method)[0] in self.methods
+
+
+def run_probes(
+    folder: Path, store: Store, probes: tuple[Probe, ...], on_cell: Callable[[str], None] = print
+) -> int:
+    """Evaluate, into ``store``, what ``probes`` ask of the saved agents in ``folder`` whose
+    cells ``store`` holds and that are not evaluated so already; the number of (cell,
+    checkpoint) evaluations made. ``on_cell(text)`` reports each."""
+    if not probes or not (folder / AGENTS_FOLDER).is_dir():
+        return 0
+    stored = set(store.cells()["cell_hash"])
+    done = store.evaluated()
+    made = 0
+    for saved in find_agents(folder):
+        cell = saved.meta["cell"]["hash"]
+        if cell not in stored:
+            continue
+        kept = {int(e) for e in saved.checkpoints.episodes}
+        for probe in probes:
+            for checkpoint in probe.checkpoints if probe.wants(saved) else ():
+                if checkpoint not in kept:
+                    continue
+                if (cell, checkpoint, probe.guidance_weight, probe.greedy) in done:
+                    continue
+                result = evaluate(
+                    saved, probe.episodes, probe.greedy, probe.guidance_weight, checkpoint
+                )
+                store.write_evaluations(result.frame())
+                on_cell(f"evaluated {saved.name} at episode {checkpoint}")
+                made += 1
+    return made

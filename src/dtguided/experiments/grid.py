@@ -8,9 +8,16 @@ completes; rerunning the same grid skips the cells already stored.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
 
-from dtguided.algos.method import configure, get_method, method_names, reads_utility
+from dtguided.algos.method import (
+    ARM_SEPARATOR,
+    get_method,
+    method_names,
+    reads_utility,
+    split_arm,
+)
 from dtguided.algos.presets import check_preset
 from dtguided.experiments.artifacts import agents_file, write_agents
 from dtguided.experiments.executors import Executor, InProcessExecutor
@@ -18,6 +25,7 @@ from dtguided.experiments.jobs import (
     Job,
     cell_key,
     chunks,
+    configured,
     expected_cost,
     merge_cells,
     prior_notices,
@@ -72,6 +80,10 @@ class GridSpec:
     #: ``episodes`` (a study over problems whose episodes differ in length); a corrupted
     #: problem (``catch+inverted@1``) runs its base problem's unless it is named itself.
     cell_episodes: Mapping[tuple[str, int | None], int] = field(default_factory=dict)
+    #: ``{"dt-ppo+current": {"update_guidance": "current"}}``: arms (``algos.method.split_arm``),
+    #: each its base method with these changes to its fields; an arm runs where it is named
+    #: in ``methods`` (or, with ``methods`` None, wherever its base runs).
+    arms: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.seeds:
@@ -81,7 +93,17 @@ class GridSpec:
                 raise ValueError(f"episodes must be >= 1, got {episodes}")
         for preset in self.presets:
             check_preset(preset)
+        for arm, changes in self.arms.items():
+            base, name = split_arm(arm)
+            if name is None:
+                raise ValueError(f"an arm's name is METHOD{ARM_SEPARATOR}NAME; got {arm!r}")
+            known = {f.name for f in fields(get_method(base))}
+            unknown = sorted(c for c in changes if c.partition(".")[0] not in known)
+            if unknown:
+                raise ValueError(f"arm {arm!r} changes {unknown}, not fields of {base}")
         for method in self.methods or ():
+            if split_arm(method)[1] is not None and method not in self.arms:
+                raise ValueError(f"unknown arm {method!r}; this grid's: {', '.join(self.arms)}")
             get_method(method)
         problems = {}
         for name, variants in self.problems.items():
@@ -92,7 +114,7 @@ class GridSpec:
             problems[problem.name] = tuple(problem.check_variant(v) for v in variants)
         object.__setattr__(self, "problems", problems)
         for method in self.methods or ():
-            _check_runs_somewhere(method, problems, self.presets)
+            _check_runs_somewhere(method, problems, self.presets, self.arms)
 
     def episodes_of(self, problem: str, variant: int | None) -> int:
         for name in named(problem):
@@ -103,45 +125,65 @@ class GridSpec:
     def methods_on(
         self, problem: Problem, variant: int | None, preset: str = "paper"
     ) -> tuple[str, ...]:
-        """The methods of this grid that run on ``problem`` at ``variant`` under ``preset``."""
+        """The methods (and arms) of this grid that run on ``problem`` at ``variant`` under
+        ``preset``."""
         wanted = self.methods or problem.grid_methods or method_names()
+        if self.methods is None:  # an arm wherever its base runs
+            wanted = (*wanted, *(arm for arm in self.arms if split_arm(arm)[0] in wanted))
         chosen = []
-        for name in method_names():
-            if name in wanted and _refusal(name, problem, variant, preset) is None:
+        for name in self.candidates():
+            if name not in wanted:
+                continue
+            if _refusal(name, problem, variant, preset, self.options(name)) is None:
                 chosen.append(name)
         return tuple(chosen)
 
+    def candidates(self) -> tuple[str, ...]:
+        """Every registered method, then the arms: the order of the jobs."""
+        return (*method_names(), *self.arms)
+
+    def options(self, method: str) -> tuple[tuple[str, Any], ...]:
+        """An arm's changes to its base method's fields (none for a method)."""
+        return tuple(self.arms.get(method, {}).items())
+
 
 def _check_runs_somewhere(
-    method: str, problems: Mapping[str, tuple], presets: Sequence[str]
+    method: str, problems: Mapping[str, tuple], presets: Sequence[str], arms: Mapping = {}
 ) -> None:
     """Refuse a method asked for by name that none of the grid's cells can run, with the
     method's own reason (rather than a grid of 0 cells)."""
-    reasons = list(_refusals(method, problems, presets))
+    reasons = list(_refusals(method, problems, presets, tuple(arms.get(method, {}).items())))
     if None not in reasons:
         raise ValueError(f"{method} runs on no cell of this grid: {reasons[0]}")
 
 
 def _refusals(
-    method: str, problems: Mapping[str, tuple], presets: Sequence[str]
+    method: str, problems: Mapping[str, tuple], presets: Sequence[str], options=()
 ) -> Iterator[str | None]:
     """:func:`_refusal` of ``method`` on every cell of the problems, under every preset."""
     for name, variants in problems.items():
         for variant in variants:
             for preset in presets:
-                yield _refusal(method, get_problem(name), variant, preset)
+                yield _refusal(method, get_problem(name), variant, preset, options)
 
 
 def runnable(
-    methods: Sequence[str], problems: Mapping[str, tuple], presets: Sequence[str]
+    methods: Sequence[str],
+    problems: Mapping[str, tuple],
+    presets: Sequence[str],
+    arms: Mapping[str, Mapping[str, Any]] = {},
 ) -> tuple[str, ...]:
-    """A study's own methods that run on some cell of its problems (a method asked for by name
-    and running nowhere is refused instead: :func:`_check_runs_somewhere`)."""
-    return tuple(m for m in methods if None in _refusals(m, problems, presets))
+    """A study's own methods (and arms) that run on some cell of its problems (a method asked
+    for by name and running nowhere is refused instead: :func:`_check_runs_somewhere`)."""
+    return tuple(
+        m
+        for m in methods
+        if None in _refusals(m, problems, presets, tuple(arms.get(m, {}).items()))
+    )
 
 
 def _refusal(
-    method: str, problem: Problem, variant: int | None, preset: str = "paper"
+    method: str, problem: Problem, variant: int | None, preset: str = "paper", options=()
 ) -> str | None:
     """Why ``method`` does not run on the cell (None: it does): its ``check`` refuses it; or
     the problem's utility is corrupted and the method reads none (its cell would repeat the
@@ -153,8 +195,8 @@ def _refusal(
         return f"{method} reads no utility, so {problem.name}'s corruption changes nothing"
     try:
         get_method(method).check(problem, variant)
-        if corrupted:
-            configure(method, problem, preset)
+        if corrupted or options:
+            configured(problem, method, preset, options)
     except ValueError as error:
         return str(error)
     repeated = problem.repeats(get_method(method).reads) if corrupted else None
@@ -173,7 +215,7 @@ def jobs(spec: GridSpec) -> Iterator[Job]:
             problem = get_problem(name)
             for group in problem.env_groups(variants):
                 running = {v: spec.methods_on(problem, v, preset) for v in group}
-                for method in method_names():
+                for method in spec.candidates():
                     supported = tuple(v for v in group if method in running[v])
                     by_episodes: dict[int, list] = {}
                     for variant in supported:
@@ -188,6 +230,7 @@ def jobs(spec: GridSpec) -> Iterator[Job]:
                             spec.seeds,
                             episodes,
                             plugins,
+                            spec.options(method),
                         )
 
 

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from dtguided.algos.checkpoints import join
-from dtguided.algos.method import Method, Runs, configure
+from dtguided.algos.method import Method, Runs, configure, split_arm
 from dtguided.algos.train import first_utilities, train
 from dtguided.envs.base import Env
 from dtguided.experiments.output import versions
@@ -75,11 +75,28 @@ class Job:
 
 
 def configured(problem: Problem, method: str, preset: str, options=()) -> Method:
-    """``method`` as ``preset`` configures it on ``problem``, with ``options`` applied."""
+    """``method`` (an arm: its base) as ``preset`` configures it on ``problem``, with
+    ``options`` (an arm's changes, ``train``'s flags) applied; a dotted name changes a field
+    of a field (``ppo.bootstrap_truncation``)."""
     changes = dict(options)
     if "utility" in changes:
         changes["utility"] = problem.utility_named(changes["utility"])
-    return replace(configure(method, problem, preset), **changes)
+    return changed(configure(split_arm(method)[0], problem, preset), changes)
+
+
+def changed(value: Any, changes: dict[str, Any]) -> Any:
+    """The dataclass ``value`` with ``changes`` to its fields, ``a.b`` to field ``b`` of
+    field ``a``."""
+    own, inner = {}, {}
+    for name, new in changes.items():
+        head, _, rest = name.partition(".")
+        if rest:
+            inner.setdefault(head, {})[rest] = new
+        else:
+            own[head] = new
+    for head, nested in inner.items():
+        own[head] = changed(own.get(head, getattr(value, head)), nested)
+    return replace(value, **own)
 
 
 def setting(job: Job) -> tuple[Problem, Env, Method]:

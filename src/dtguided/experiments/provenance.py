@@ -20,7 +20,7 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from dtguided.algos.method import get_method
+from dtguided.algos.method import get_method, split_arm
 from dtguided.algos.train import ENGINE_VERSION
 from dtguided.experiments.store import Store
 from dtguided.plugins import load_plugins, source_of
@@ -73,7 +73,7 @@ def current(problem: str, method: str) -> Provenance:
     """The provenance a cell of ``method`` on ``problem`` (a corrupted one's base counts) gets
     from the code loaded now; the problem's and method's plugins must be loaded."""
     base = problem.partition(SEPARATOR)[0]
-    sources = [source_of("problem", base), source_of("method", method)]
+    sources = [source_of("problem", base), source_of("method", split_arm(method)[0])]
     return Provenance(
         engine=ENGINE_VERSION,
         method=get_method(method).version,

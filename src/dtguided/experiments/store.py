@@ -449,6 +449,17 @@ class Store:
         finally:
             self.con.unregister("evaluations_frame")
 
+    def evaluated(self) -> set[tuple[str, int, float | None, bool]]:
+        """The (cell hash, checkpoint, guidance weight, greedy) of every stored evaluation."""
+        tables = {row[0] for row in self.con.execute("SHOW TABLES").fetchall()}
+        if "evaluations" not in tables:
+            return set()
+        rows = self.con.execute(
+            "SELECT DISTINCT r.cell_hash, v.checkpoint, v.guidance_weight, v.greedy "
+            "FROM evaluations v JOIN runs r USING (run_id)"
+        ).fetchall()
+        return {(h, int(c), None if w is None else float(w), bool(g)) for h, c, w, g in rows}
+
     def evaluations(self) -> pd.DataFrame:
         """Every evaluated episode with its run's problem, variant, method, preset and seed
         (empty where nothing was evaluated, or in a store no ``evaluate`` has opened)."""

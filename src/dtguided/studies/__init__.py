@@ -7,6 +7,13 @@
 
 from dtguided.studies import paper  # noqa: F401, I001 (registers it first: --study's default)
 from dtguided.studies import beyond, dqn, injection, robustness  # noqa: F401 (register them)
-from dtguided.studies.study import Study, get_study, register_study, study_names
+from dtguided.studies import ablation, maze_gap, withdrawal  # noqa: F401 (after them)
+from dtguided.studies.study import (
+    Study,
+    get_study,
+    register_study,
+    report_sections,
+    study_names,
+)
 
-__all__ = ["Study", "get_study", "register_study", "study_names"]
+__all__ = ["Study", "get_study", "register_study", "report_sections", "study_names"]

@@ -1,37 +1,33 @@
-"""The temperature and decay ablations the paper lacks.
-
-``python -m dtguided.studies.ablation --out DIR [--problems cartpole,maze] [--seeds 20]``.
+"""The temperature and decay ablation the paper lacks (``dtguided reproduce --study ablation``;
+``results/ablation/README.md``).
 
 The paper runs one temperature (T = 0.5) and one decay (w reaches 0 at 10,000 steps). Here
-DT-guided PPO (the ``paper`` preset, every other setting unchanged) runs at every
+DT-guided PPO, as each preset configures it with every other setting unchanged, runs at every
 :data:`TEMPERATURES` x :data:`DECAYS` with the softmax prior, and at every decay with the linear
-prior (which has no temperature), beside PPO on the same seeds; each setting's runs are kept in
-``OUT/{problem}-{setting}.npz`` as they finish, so an interrupted ablation resumes. The summary
-gives PPO's first and last 50 episodes and, per setting, the early gain over PPO (first 50),
-the final return (last 50) and the withdrawal dip, each with its 95% CI, and draws them as heat
-maps (``docs/robustness.md``).
+prior (which has no temperature): one arm each (:func:`arms`), beside PPO on the same seeds,
+on cart pole and the 5x5 maze, 20 seeds x 500 episodes. Its report section gives PPO's first
+and last 50 episodes and, per setting, the early gain over PPO (first 50, paired by seed), the
+final return (last 50) and the withdrawal dip, each with its 95% CI, drawn as heat maps.
 """
 
 from __future__ import annotations
 
-import argparse
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from dtguided.algos.method import configure
-from dtguided.algos.train import train
+from dtguided.analysis.figures import heat_maps
+from dtguided.analysis.report import Section, Table
+from dtguided.analysis.results import Cell, find, problem_label
 from dtguided.analysis.statistics import Estimate, bootstrap_dip, bootstrap_mean, window_means
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import linear
-from dtguided.problems.problem import get_problem
+from dtguided.studies.study import Study, register_study, restricted
 
 TEMPERATURES = (0.1, 0.25, 0.5, 1.0, 2.0)
 DECAYS = (2_500, 5_000, 10_000, 20_000, 40_000)
-#: The problems and their variant: cart pole and the 5x5 maze, the issue's.
-PROBLEMS = {"cartpole": None, "maze": 5}
-#: The summary's measures of a setting, beside PPO on the same seeds (:func:`measures`).
+#: The section's measures of a setting, beside PPO on the same seeds (:func:`measures`).
 MEASURES = ("early gain (first 50)", "final return (last 50)", "withdrawal dip")
 
 
@@ -44,10 +40,15 @@ class Setting:
     decay: int
 
     @property
-    def name(self) -> str:
+    def arm(self) -> str:
         if self.prior == "linear":
-            return f"linear-decay{self.decay}"
-        return f"softmax-T{self.temperature:g}-decay{self.decay}"
+            return f"dt-ppo+linear-decay{self.decay}"
+        return f"dt-ppo+T{self.temperature:g}-decay{self.decay}"
+
+    @property
+    def changes(self) -> dict:
+        """The arm's changes to DT-guided PPO's fields."""
+        return {"prior": Prior(self.prior, self.temperature), "schedule": linear(self.decay)}
 
 
 def settings() -> list[Setting]:
@@ -56,25 +57,35 @@ def settings() -> list[Setting]:
     return grid + [Setting("linear", 1.0, d) for d in DECAYS]
 
 
-def guided(problem: str, setting: Setting):
-    """DT-guided PPO as the ``paper`` preset configures it, at ``setting``."""
-    method = configure("dt-ppo", get_problem(problem), "paper")
-    prior = Prior(setting.prior, setting.temperature)
-    return replace(method, prior=prior, schedule=linear(setting.decay))
+def arms() -> dict[str, dict]:
+    return {s.arm: s.changes for s in settings()}
 
 
-def run(problem: str, name: str, method, seeds: int, episodes: int, out: Path) -> Path:
-    """Train ``method`` on the problem's ablation variant unless its file is there already."""
-    path = out / f"{problem}-{name}.npz"
-    if not path.exists():
-        source = get_problem(problem)
-        result = train(source.runs(method, range(seeds), episodes, (PROBLEMS[problem],)))
-        staged = path.with_suffix(".partial.npz")
-        np.savez_compressed(
-            staged, returns=result.returns, guidance_weights=result.guidance_weights
+class AblationStudy(Study):
+    name = "ablation"
+    summary = (
+        "DT-guided PPO at every prior temperature and decay length, beside PPO, on cart pole "
+        "and the 5x5 maze (results/ablation/README.md)"
+    )
+    full_seeds = 20
+
+    def cells(self, scale, problems, variants):
+        chosen = {"cartpole": (None,), "maze": (3,) if scale == "quick" else (5,)}
+        return restricted(chosen, problems, scale), {}
+
+    def methods(self, scale):
+        return ("ppo", *arms())
+
+    def arms(self, scale):
+        return arms()
+
+    def sections(self, cells, evaluations, preset, folder):
+        mine = {s.arm for s in settings()}
+        found = sorted(
+            {(c.problem, c.variant) for c in cells if c.preset == preset and c.method in mine},
+            key=str,
         )
-        staged.replace(path)
-    return path
+        return [_section(cells, problem, variant, preset, folder) for problem, variant in found]
 
 
 def first_and_last(returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -82,37 +93,34 @@ def first_and_last(returns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return window_means(returns, 0, 50), window_means(returns, -50, None)
 
 
-def measures(path: Path, baseline: Path) -> tuple[Estimate, Estimate, Estimate]:
+def measures(cell: Cell, baseline: Cell) -> tuple[Estimate, Estimate, Estimate]:
     """A setting's early gain over PPO (paired by seed), final return and withdrawal dip."""
-    with np.load(path) as runs, np.load(baseline) as ppo:
-        returns, weights = runs["returns"], runs["guidance_weights"]
-        first, last = first_and_last(returns)
-        early = first - first_and_last(ppo["returns"])[0]
-        return bootstrap_mean(early), bootstrap_mean(last), bootstrap_dip(returns, weights)
+    first, last = first_and_last(cell.returns)
+    early = first - first_and_last(baseline.returns)[0]
+    return (
+        bootstrap_mean(early),
+        bootstrap_mean(last),
+        bootstrap_dip(cell.returns, cell.guidance_weights),
+    )
 
 
-def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
-    """A markdown table of every setting measured so far, and the heat maps' figure."""
-    from dtguided.analysis.figures import heat_maps
-    from dtguided.analysis.results import problem_label
-
-    baseline = out / f"{problem}-ppo.npz"
-    found = [s for s in settings() if (out / f"{problem}-{s.name}.npz").exists()]
-    if not baseline.exists() or not found:
-        return f"{problem}: nothing measured yet", None
-    table = {s: measures(out / f"{problem}-{s.name}.npz", baseline) for s in found}
-    with np.load(baseline) as ppo:
-        first, last = map(bootstrap_mean, first_and_last(ppo["returns"]))
-    lines = [
-        f"PPO on the same seeds: first 50 {first.text()}, last 50 {last.text()}.",
-        "",
-        f"| prior | T | decay (steps) | {' | '.join(MEASURES)} |",
-        "|---" * (3 + len(MEASURES)) + "|",
-    ]
+def _section(cells, problem: str, variant, preset: str, folder: Path) -> Section:
+    """The table of every setting measured, and the heat maps' figure."""
+    title = f"Ablation: temperature and decay, {problem_label(problem)} ({preset})"
+    baseline = find(cells, problem, "ppo", preset, variant)
+    if baseline is None:
+        return Section(title, text=["No PPO cell on the same seeds: nothing to compare with."])
+    found = {
+        s: cell
+        for s in settings()
+        if (cell := find(cells, problem, s.arm, preset, variant)) is not None
+    }
+    table = {s: measures(cell, baseline) for s, cell in found.items()}
+    first, last = map(bootstrap_mean, first_and_last(baseline.returns))
+    rows = []
     for s, values in table.items():
-        shown = " | ".join(e.text() for e in values)
         temperature = "-" if s.prior == "linear" else f"{s.temperature:g}"
-        lines.append(f"| {s.prior} | {temperature} | {s.decay:,} | {shown} |")
+        rows.append([s.prior, temperature, f"{s.decay:,}", *(e.text() for e in values)])
     grids = {}
     for index, measure in enumerate(MEASURES):
         grid = np.full((len(TEMPERATURES) + 1, len(DECAYS)), np.nan)
@@ -120,47 +128,22 @@ def summarise(problem: str, out: Path) -> tuple[str, Path | None]:
             row = len(TEMPERATURES) if s.prior == "linear" else TEMPERATURES.index(s.temperature)
             grid[row, DECAYS.index(s.decay)] = values[index].mean
         grids[measure] = grid
-    rows = [f"T = {t:g}" for t in TEMPERATURES] + ["linear"]
+    name = f"ablation-{problem}{variant or ''}-{preset}"
     figure = heat_maps(
         grids,
-        rows,
+        [f"T = {t:g}" for t in TEMPERATURES] + ["linear"],
         [f"{d:,}" for d in DECAYS],
         title=f"{problem_label(problem)}: DT-guided PPO's temperature and decay",
         xlabel="decay: steps until w = 0",
-        folder=out,
-        name=f"ablation-{problem}",
+        folder=folder,
+        name=name,
     )
-    return "\n".join(lines), figure
+    caption = (
+        f"PPO on the same seeds: first 50 {first.text()}, last 50 {last.text()}. Per setting "
+        "of DT-guided PPO, 95% CIs over seeds:"
+    )
+    header = ["prior", "T", "decay (steps)", *MEASURES]
+    return Section(title, tables=[Table(header, rows, caption)], figures=[figure])
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dtguided.studies.ablation")
-    parser.add_argument("--problems", default=",".join(PROBLEMS), help="cartpole,maze")
-    parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--episodes", type=int, default=500)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--summarise", action="store_true", help="only summarise --out")
-    args = parser.parse_args(argv)
-    problems = [p for p in args.problems.split(",") if p]
-    for problem in problems:
-        if problem not in PROBLEMS:
-            parser.error(f"unknown problem {problem!r}; expected some of {','.join(PROBLEMS)}")
-    if args.seeds < 1 or args.episodes < 1:
-        parser.error("--seeds and --episodes must be >= 1")
-    args.out.mkdir(parents=True, exist_ok=True)
-    for problem in problems if not args.summarise else ():
-        ppo = configure("ppo", get_problem(problem), "paper")
-        run(problem, "ppo", ppo, args.seeds, args.episodes, args.out)
-        for setting in settings():
-            run(
-                problem, setting.name, guided(problem, setting), args.seeds, args.episodes, args.out
-            )
-            print(f"{problem}: {setting.name} done", flush=True)
-    for problem in problems:
-        table, figure = summarise(problem, args.out)
-        print(f"## {problem}\n\n{table}\n" + (f"\n![{problem}]({figure.name})\n" if figure else ""))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+register_study(AblationStudy())

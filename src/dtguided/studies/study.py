@@ -4,8 +4,11 @@ As Gymnax's ``register``/``make``: a study is an instance of a :class:`Study` su
 registered with :func:`register_study` (the built-in ones in this package, one module each; a
 plugin's with ``--plugin``), found by :func:`get_study`. ``dtguided reproduce --study NAME``,
 ``status --study NAME`` and ``dtguided list`` read the registry. A study says which problems
-(with their variants) and methods it runs at each scale, and how many episodes a cell runs
-where that differs from the scale's; :meth:`Study.spec` turns that, with the command line's
+(with their variants) and methods it runs at each scale (arms too: a method with changes to
+its fields, ``dt-ppo+current``), how many episodes a cell runs where that differs from the
+scale's, what ``reproduce`` evaluates of the saved agents once the grid is run (its
+``probes``), and the sections it adds to a report of a store holding its cells
+(:meth:`Study.sections`); :meth:`Study.spec` turns the cells, with the command line's
 overrides, into the grid's :class:`~dtguided.experiments.grid.GridSpec`. Its results live in
 ``results/NAME/`` (its cells and its page, ``README.md``).
 """
@@ -13,8 +16,10 @@ overrides, into the grid's :class:`~dtguided.experiments.grid.GridSpec`. Its res
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import ClassVar
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
 
+from dtguided.experiments.evaluation import Probe
 from dtguided.experiments.grid import (
     SCALES,
     GridSpec,
@@ -23,6 +28,12 @@ from dtguided.experiments.grid import (
     variants_of,
 )
 from dtguided.problems.problem import SEPARATOR, get_problem
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from dtguided.analysis.report import Section
+    from dtguided.analysis.results import Cell
 
 #: ``{(problem, variant): episodes}``: a cell's episodes where they are not the scale's.
 CellEpisodes = dict[tuple[str, int | None], int]
@@ -34,6 +45,13 @@ class Study:
 
     name: ClassVar[str]
     summary: ClassVar[str]
+    #: Seeds at the full scale (the quick scale's 4 otherwise).
+    full_seeds: ClassVar[int] = 100
+    #: Keep each run's network every this many episodes (``reproduce --checkpoints``'s
+    #: default; None: the final network only).
+    checkpoints: ClassVar[int | None] = None
+    #: What ``reproduce`` evaluates of the saved agents once the grid is run.
+    probes: ClassVar[tuple[Probe, ...]] = ()
 
     def cells(
         self, scale: str, problems: Sequence[str] | None, variants: Mapping[str, tuple]
@@ -47,6 +65,19 @@ class Study:
         """Its own methods (those that run on some of its cells are kept), or None: on each
         problem, the methods the problem names for the grid."""
         return None
+
+    def arms(self, scale: str) -> Mapping[str, Mapping[str, Any]]:
+        """Its arms, ``{"dt-ppo+current": {"update_guidance": "current"}}``: each runs where
+        :meth:`methods` names it (``GridSpec.arms``)."""
+        return {}
+
+    def sections(
+        self, cells: list[Cell], evaluations: pd.DataFrame, preset: str, folder: Path
+    ) -> list[Section]:
+        """The report's sections of its own for ``preset`` (figures written into
+        ``folder``), from the store's cells and evaluations; none where they hold nothing
+        of the study's."""
+        return []
 
     def spec(
         self,
@@ -67,17 +98,18 @@ class Study:
         chosen = _with_variants(chosen, variants)
         running = {(n, v) for name, vs in chosen.items() for v in vs for n in named(name)}
         cell_episodes = {cell: e for cell, e in cell_episodes.items() if cell in running}
-        own = self.methods(scale)
+        own, arms = self.methods(scale), self.arms(scale)
         if not methods and own is not None:
-            methods = runnable(own, chosen, presets)
+            methods = runnable(own, chosen, presets, arms)
         quick = scale == "quick"
         return GridSpec(
-            seeds=tuple(range(seeds or (4 if quick else 100))),
+            seeds=tuple(range(seeds or (4 if quick else self.full_seeds))),
             episodes=episodes or (100 if quick else 500),
             problems=chosen,
             methods=tuple(methods) if methods else None,
             presets=tuple(presets),
             cell_episodes={} if episodes else cell_episodes,
+            arms=arms,
         )
 
 
@@ -121,6 +153,12 @@ def register_study(study: Study) -> Study:
 
 def study_names() -> tuple[str, ...]:
     return tuple(_STUDIES)
+
+
+def report_sections() -> list:
+    """Every registered study's :meth:`Study.sections`, for ``analysis.report``'s ``extra``:
+    a report shows each study's own sections wherever the store holds its cells."""
+    return [study.sections for study in _STUDIES.values()]
 
 
 def get_study(name: str) -> Study:

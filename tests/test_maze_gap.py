@@ -1,0 +1,70 @@
+"""The maze-gap study: its arms are the presets' differences, one at a time, and all of them
+are the authors' configuration; its section on cells whose numbers are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from dtguided.algos import configure
+from dtguided.analysis.results import Cell
+from dtguided.experiments.jobs import configured
+from dtguided.problems import get_problem
+from dtguided.studies import get_study
+from dtguided.studies.maze_gap import ARMS, SETTINGS
+
+
+def _flat(config: dict, prefix: str = "") -> dict:
+    flat = {}
+    for name, value in config.items():
+        if isinstance(value, dict) and name not in ("prior", "schedule"):
+            flat.update(_flat(value, f"{prefix}{name}."))
+        else:
+            flat[prefix + name] = value
+    return flat
+
+
+def test_each_arm_is_one_of_the_presets_differences_and_all_six_the_authors():
+    maze = get_problem("maze")
+    paper = _flat(configure("dt-ppo", maze, "paper").describe())
+    authors = _flat(configure("dt-ppo", maze, "original-code").describe())
+    differences = {name for name in paper if paper[name] != authors[name]}
+    changed = {name for changes in SETTINGS.values() for name in changes}
+    assert changed == differences and all(len(c) == 1 for c in SETTINGS.values())
+    for arm, changes in ARMS.items():
+        config = _flat(configured(maze, "dt-ppo", "paper", tuple(changes.items())).describe())
+        moved = {name for name in config if config[name] != paper[name]}
+        assert moved == set(changes), arm
+        assert all(config[name] == authors[name] for name in moved), arm
+    assert len(ARMS) == len(SETTINGS) + 1 and ARMS["dt-ppo+all-six"].keys() == differences
+
+
+def test_the_section_on_known_cells():
+    def cell(method: str, value: float) -> Cell:
+        returns = np.full((4, 100), value)
+        returns[:, :50] -= 0.5  # the first 50 episodes 0.5 lower
+        seeds = np.arange(4)
+        return Cell("maze", 6, method, "paper", seeds, returns, np.zeros_like(returns))
+
+    cells = [cell("dt-ppo", 0.5), cell("dt-ppo+current-update", 0.7)]
+    study = get_study("maze-gap")
+    assert study.sections(cells[:1], pd.DataFrame(), "paper", None) == []
+    (section,) = study.sections(cells, pd.DataFrame(), "paper", None)
+    (table,) = section.tables
+    assert table.rows == [
+        [
+            "DT-guided PPO",
+            "0.250 [0.250, 0.250]",
+            "-",
+            "0.000 [0.000, 0.000]",
+            "0.500 [0.500, 0.500]",
+        ],
+        [
+            "DT-guided PPO [current-update]",
+            "0.450 [0.450, 0.450]",
+            "+0.200 [+0.200, +0.200]",
+            "0.200 [0.200, 0.200]",
+            "0.700 [0.700, 0.700]",
+        ],
+    ]
+    assert "The paper's DT-guided PPO: 0.62." in table.caption
