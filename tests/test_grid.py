@@ -30,7 +30,7 @@ from dtguided.experiments.grid import GridSpec, jobs, plan, run_grid
 from dtguided.experiments.jobs import expected_cost
 from dtguided.experiments.store import Store, StoreError
 from dtguided.problems import get_problem
-from dtguided.studies import get_study
+from dtguided.studies import get_study, report_sections
 from dtguided.studies.beyond import EPISODES as BEYOND_EPISODES
 from dtguided.studies.beyond import METHODS as BEYOND_METHODS
 
@@ -103,7 +103,7 @@ def test_report_is_the_same_each_time(tiny_grid, tmp_path):
     before = (tiny_grid / "report.md").read_text()
     np.random.seed(123)
     state = np.random.get_state()[1].copy()
-    write_report(tmp_path / "copy")
+    write_report(tmp_path / "copy", extra=report_sections())
     np.testing.assert_array_equal(np.random.get_state()[1], state)  # left as it was
     assert (tmp_path / "copy" / "report.md").read_text() == before
 

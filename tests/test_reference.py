@@ -13,8 +13,9 @@ the maze before its version 1 (gym-maze's generator): they are compared with ``p
 XLA:CPU compiles for the host's vector instruction set, and the bits of a trained network
 depend on it (``docs/guarantees.md``): the records were made by that code on an AVX-512 host
 (``reference-grid*.csv``) and on an AVX2 host without AVX-512 (``*-avx2.csv``, the old code
-rerun at bf0825b); the test takes the records of the host's instruction set, and is skipped
-on a host of another (no records: nothing to compare with bitwise).
+rerun at bf0825b); the test takes the records of the host's instruction set. On a host of
+another it checks the part of the records that is the same on both (:data:`ISA_INDEPENDENT`)
+and is then skipped, saying so in the summary: the rest has nothing to compare with bitwise.
 """
 
 from __future__ import annotations
@@ -65,6 +66,11 @@ def host_isa() -> str | None:
 
 #: The records' file suffix for each instruction set they were made on.
 RECORDED = {"avx512": "", "avx2": "-avx2"}
+#: The cells whose records are the same on every instruction set recorded: cart pole's 30
+#: episodes of a method without a warm start all fit in PPO's first rollout, so every number
+#: comes from the initial network and the env, before any update (whose bits depend on the
+#: instruction set). ``test_the_isa_independent_records_agree`` checks that the files agree.
+ISA_INDEPENDENT = {"cartpole": ("dt", "ppo", "se-ppo", "dt-ppo")}
 
 
 @pytest.fixture(autouse=True)
@@ -73,18 +79,33 @@ def compaction_as_recorded(monkeypatch):
     monkeypatch.setenv(MIN_BATCH_VARIABLE, str(MIN_BATCH))
 
 
-def _reference(preset: str) -> pd.DataFrame:
-    isa = host_isa()
-    if isa not in RECORDED:
-        pytest.skip(f"no reference records for this host's instruction set ({isa or 'unknown'})")
+def _records(preset: str, isa: str) -> pd.DataFrame:
     stem = "reference-grid" if preset == "paper" else f"reference-grid-{preset}"
     frame = pd.read_csv(DATA / f"{stem}{RECORDED[isa]}.csv", float_precision="round_trip")
     frame = frame.rename(columns=OLD_NAMES).replace({"problem": RENAMED})
     return frame.sort_values(KEYS).reset_index(drop=True)
 
 
-def _grid(tmp_path: Path, preset: str) -> pd.DataFrame:
-    spec = GridSpec(seeds=(0, 1, 2), episodes=30, problems=PROBLEMS, presets=(preset,))
+def _independent(frame: pd.DataFrame) -> pd.DataFrame:
+    """The rows of :data:`ISA_INDEPENDENT`'s cells."""
+    kept = pd.Series(False, index=frame.index)
+    for problem, methods in ISA_INDEPENDENT.items():
+        kept |= (frame["problem"] == problem) & frame["method"].isin(methods)
+    return frame[kept].reset_index(drop=True)
+
+
+@pytest.mark.parametrize("preset", ["paper", "original-code"])
+def test_the_isa_independent_records_agree(preset):
+    both = [_independent(_records(preset, isa)) for isa in RECORDED]
+    assert len(both[0]) == 4 * 3 * 30
+    pd.testing.assert_frame_equal(*both, check_exact=True)
+    assert (both[0]["end_step"] < 2048).all()  # before the first update (n_steps = 2048)
+
+
+def _grid(tmp_path: Path, preset: str, problems=PROBLEMS, methods=None) -> pd.DataFrame:
+    spec = GridSpec(
+        seeds=(0, 1, 2), episodes=30, problems=problems, methods=methods, presets=(preset,)
+    )
     with Store(tmp_path) as store:
         run_grid(spec, store)
         frame = store.episodes().drop(columns="wall_time")
@@ -111,7 +132,14 @@ BEFORE_THE_WITHDRAWAL_STUDY = {
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["paper", "original-code"])
 def test_grid_records_are_bitwise_the_reference(tmp_path, preset):
-    reference = _reference(preset)
+    isa = host_isa()
+    if isa not in RECORDED:
+        _check_isa_independent(tmp_path, preset)
+        pytest.skip(
+            f"no bitwise records for this host's instruction set ({isa or 'unknown'}): only "
+            "the part the same on every recorded one was checked (cart pole, before any update)"
+        )
+    reference = _records(preset, isa)
     ours = _grid(tmp_path, preset)
     assert len(ours) == 15 * 3 * 30
     changed = BEFORE_THE_WITHDRAWAL_STUDY[preset]
@@ -130,3 +158,39 @@ def test_grid_records_are_bitwise_the_reference(tmp_path, preset):
         rows = guided[guided["problem"] == name]
         assert result.returns.ravel().tolist() == rows["return"].tolist()
         assert result.guidance_weights.ravel().tolist() == rows["guidance_weight"].tolist()
+
+
+def _check_isa_independent(tmp_path: Path, preset: str) -> None:
+    """:data:`ISA_INDEPENDENT`'s cells trained here, against their records (DT-guided PPO as
+    it was configured when they were made)."""
+    ((problem, methods),) = ISA_INDEPENDENT.items()
+    changes = tuple(BEFORE_THE_WITHDRAWAL_STUDY[preset].items())
+    arm = "dt-ppo+as-recorded"
+    names = tuple(arm if m == "dt-ppo" else m for m in methods)
+    spec = GridSpec(
+        seeds=(0, 1, 2),
+        episodes=30,
+        problems={problem: (None,)},
+        methods=names,
+        presets=(preset,),
+        arms={arm: dict(changes)},
+    )
+    with Store(tmp_path) as store:
+        run_grid(spec, store)
+        frame = store.episodes().drop(columns="wall_time")
+    frame = frame.replace({"method": {arm: "dt-ppo"}}).astype({"variant": "float64"})
+    ours = frame.sort_values(KEYS).reset_index(drop=True)
+    _assert_same(ours, _independent(_records(preset, "avx512")))
+
+
+@pytest.mark.slow
+def test_a_host_without_records_checks_the_isa_independent_part(tmp_path, monkeypatch):
+    """As on a host of an instruction set without records: the shared part is checked (it
+    would fail on a moved number), then the test says why the rest is not."""
+    import sys
+
+    monkeypatch.setattr(sys.modules[__name__], "host_isa", lambda: None)
+    with pytest.raises(
+        pytest.skip.Exception, match=r"no bitwise records .*\(cart pole, before any update\)"
+    ):
+        test_grid_records_are_bitwise_the_reference(tmp_path, "paper")

@@ -11,6 +11,7 @@ from dtguided.analysis.cold_start import cold_start_figure
 from dtguided.analysis.report import build
 from dtguided.analysis.results import Cell, load_cells
 from dtguided.experiments.store import CellData, CellKey, Store
+from dtguided.studies import report_sections
 
 
 def _cell(
@@ -85,7 +86,7 @@ def _claims_rows(tmp_path, guided: np.ndarray, baseline: np.ndarray) -> list[lis
         store.write_cell(_cell("dt-ppo", guided))
         store.write_cell(_cell("ppo", baseline))
     with Store(tmp_path, read_only=True) as store:
-        sections = build(store, tmp_path)
+        sections = build(store, tmp_path, report_sections())
     claims = next(s for s in sections if s.title.startswith("The headline claims"))
     return claims.tables[0].rows
 
@@ -112,7 +113,7 @@ def _claims(tmp_path, *variants: int):
             store.write_cell(_cell("dt-ppo", baseline + guided, variant))
             store.write_cell(_cell("ppo", baseline, variant))
     with Store(tmp_path, read_only=True) as store:
-        sections = build(store, tmp_path)
+        sections = build(store, tmp_path, report_sections())
     return next(s for s in sections if s.title.startswith("The headline claims"))
 
 
@@ -140,7 +141,7 @@ def test_the_phases_table_and_the_optimality_gap_on_known_returns(tmp_path):
         store.write_cell(_cell("kl-ppo", np.full((10, 120), -0.5)))
         store.write_cell(_cell("dt-ppo", np.zeros((10, 120))))
     with Store(tmp_path, read_only=True) as store:
-        sections = build(store, tmp_path)
+        sections = build(store, tmp_path, report_sections())
     maze = next(s for s in sections if s.title.startswith("Maze"))
     phases = next(t for t in maze.tables if t.caption.startswith("Early and final"))
     kl = next(r for r in phases.rows if r[1] == "KL PPO")
@@ -173,7 +174,7 @@ def test_each_method_is_paired_with_its_own_baseline(tmp_path):
         store.write_cell(_cell("dt-ppo", np.full((10, 120), 0.4)))
         store.write_cell(_cell("dt", np.full((10, 120), 0.0)))
     with Store(tmp_path, read_only=True) as store:
-        sections = build(store, tmp_path)
+        sections = build(store, tmp_path, report_sections())
     maze = next(s for s in sections if s.title.startswith("Maze"))
     phases = next(t for t in maze.tables if t.caption.startswith("Early and final"))
     assert phases.header[3] == "- baseline"
@@ -231,7 +232,7 @@ def test_a_committed_studys_report_is_rebuilt_byte_for_byte_from_its_cells(tmp_p
 
     study = Path(__file__).resolve().parents[1] / "results" / "dqn"
     shutil.copytree(study / "cells", tmp_path / "cells")
-    write_report(tmp_path)
+    write_report(tmp_path, extra=report_sections())
     assert (tmp_path / "report.md").read_text() == (study / "report.md").read_text()
 
 
@@ -248,7 +249,7 @@ def test_returns_outside_the_declared_range_refuse_the_normalised_aggregates(tmp
         store.write_cell(_cell("ppo", baseline))
     monkeypatch.setattr(report, "return_range", lambda problem: (0.0, 1.0))
     with Store(tmp_path, read_only=True) as store:
-        sections = {s.title: s for s in build(store, tmp_path)}
+        sections = {s.title: s for s in build(store, tmp_path, report_sections())}
     reason = "outside its declared return range [0, 1]"
     aggregates = sections["Aggregate statistics with rliable (paper)"]
     assert aggregates.tables == [] and any(reason in text for text in aggregates.text)

@@ -16,7 +16,7 @@ from dtguided.experiments.grid import count_cells, jobs
 from dtguided.experiments.store import Store
 from dtguided.problems import get_problem
 from dtguided.problems.problem import find_problem
-from dtguided.studies import get_study
+from dtguided.studies import get_study, report_sections
 
 
 def test_a_corrupted_problem_is_its_base_with_every_presets_utility_corrupted():
@@ -124,7 +124,7 @@ def test_the_cost_tables_on_known_returns(tmp_path):
         store.write_cell(wrong("dt-ppo-adaptive", np.zeros((10, 100))))
         store.write_cell(_cell("mask-ppo", np.full((10, 100), 0.7)))
     with Store(tmp_path, read_only=True) as store:
-        sections = build(store, tmp_path)
+        sections = build(store, tmp_path, report_sections())
     section = next(s for s in sections if s.title.startswith("What a wrong utility costs"))
     goals, *tables = section.tables
     # 0.46 of the fixed schedule's 0.5 over PPO's 0: 92% kept; inverted, the adaptive

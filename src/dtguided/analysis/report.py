@@ -50,13 +50,10 @@ from dtguided.analysis.results import (
     variant_order,
     variants_of,
 )
-from dtguided.analysis.robustness import goals_table, robustness_figures, robustness_tables
 from dtguided.analysis.statistics import (
-    Estimate,
     bootstrap_dip,
     bootstrap_mean,
     interquartile_mean,
-    paired_relative_gain,
     probability_of_improvement,
     score_profile,
     window_means,
@@ -90,7 +87,7 @@ class Section:
     figures: list[Path] = field(default_factory=list)
 
 
-def _checked_range(cells: list[Cell], problem: str) -> tuple[tuple[float, float] | None, str]:
+def checked_range(cells: list[Cell], problem: str) -> tuple[tuple[float, float] | None, str]:
     """The problem's declared return range, and None with the reason where it cannot be used
     to normalise: the problem is not registered here, or its stored returns leave the range
     (a wrong ``return_range`` would give scores outside [0, 1] and gains of any size)."""
@@ -111,7 +108,7 @@ def _checked_range(cells: list[Cell], problem: str) -> tuple[tuple[float, float]
     return bounds, ""
 
 
-def _skipped(problem: str, what: str, reason: str) -> str:
+def skipped(problem: str, what: str, reason: str) -> str:
     return f"{problem_label(problem)}: {what} skipped, {reason}."
 
 
@@ -119,7 +116,7 @@ def _methods(cells: list[Cell]) -> list[str]:
     return sorted({c.method for c in cells}, key=method_order)
 
 
-def _problems(cells: list[Cell]) -> list[str]:
+def problems_of(cells: list[Cell]) -> list[str]:
     return sorted({c.problem for c in cells}, key=problem_order)
 
 
@@ -302,127 +299,6 @@ def _problem_section(everything, cell_table, problem: str, preset: str, folder: 
     return section
 
 
-def _pairs(cells: list[Cell], preset: str) -> list[tuple[Cell, Cell]]:
-    """(treatment, baseline) cells of every problem and variant where both ran, same seeds."""
-    pairs = []
-    for cell in cells:
-        if cell.method == paper_values.TREATMENT and cell.preset == preset:
-            base = find(cells, cell.problem, paper_values.BASELINE, preset, cell.variant)
-            if base is not None and np.array_equal(base.seeds, cell.seeds):
-                pairs.append((cell, base))
-    return pairs
-
-
-def _phase(returns: np.ndarray, initial: bool) -> np.ndarray:
-    """Each run's mean return over the initial phase, or after convergence."""
-    window = min(PHASE, returns.shape[1])
-    return (returns[:, :window] if initial else returns[:, -window:]).mean(axis=1)
-
-
-def _gain(treated: np.ndarray, baseline: np.ndarray, bounds) -> tuple[Estimate | None, str]:
-    """The relative gain and its text: "-" without a return range; "n/a" where the baseline's
-    mean is too close to the worst return for a ratio to mean anything (its interval's low end
-    less than ``GAIN_FLOOR`` of the return range above R_worst), where only the difference is
-    reported."""
-    if bounds is None:
-        return None, "-"
-    worst, best = bounds
-    if bootstrap_mean(baseline).low - worst < GAIN_FLOOR * (best - worst):
-        return None, "n/a"
-    gain = paired_relative_gain(treated, baseline, worst)
-    return gain, gain.text("+.0%")
-
-
-def _pair_row(guided: Cell, base: Cell, bounds) -> tuple[list[str], list[Estimate | None]]:
-    """A pair's differences and gains in both phases (None where a gain is not reported)."""
-    row, gains = [guided.name], []
-    for initial in (True, False):
-        treated, baseline = _phase(guided.returns, initial), _phase(base.returns, initial)
-        gain, text = _gain(treated, baseline, bounds)
-        row += [bootstrap_mean(treated - baseline).text(), text]
-        gains.append(gain)
-    return row, gains
-
-
-def _claims_header() -> list[str]:
-    return ["cell"] + [
-        f"{kind}, {phase} {PHASE}" for phase in ("first", "last") for kind in ("difference", "gain")
-    ]
-
-
-def _large(cell: Cell) -> bool:
-    """Whether the "after convergence in large mazes" claim is about this cell (one of
-    ``paper_values.CONVERGED_CLAIM``'s problem, of at least its variant)."""
-    problem, smallest = paper_values.CONVERGED_CLAIM
-    return cell.problem == problem and cell.variant is not None and cell.variant >= smallest
-
-
-def _claims_section(cells: list[Cell], preset: str) -> Section | None:
-    pairs = _pairs(cells, preset)
-    if not pairs:
-        return None
-    treated, base = (method_label(m) for m in (paper_values.TREATMENT, paper_values.BASELINE))
-    section = Section(f"The headline claims ({preset})")
-    caption = (
-        f"{treated} against {base}, paired by seed, on every cell where both ran: difference "
-        f"of returns and gain (R_{treated} - R_{base}) / (R_{base} - R_worst) [95% CI]; "
-        f"n/a: {base}'s mean is within {GAIN_FLOOR:.0%} of the return range of R_worst (its "
-        "interval's low end), where a ratio is not reported and the difference alone is."
-    )
-    rows, initial, converged = [], [], []
-    ranges = {p: _checked_range(cells, p) for p in _problems([g for g, _ in pairs])}
-    for guided, baseline in pairs:
-        row, (first, last) = _pair_row(guided, baseline, ranges[guided.problem][0])
-        rows.append(row)
-        if (guided.problem, guided.variant) not in paper_values.PAPER_CELLS:
-            continue  # the claims are about the paper's cells
-        if first is not None:
-            initial.append((first, guided.name))
-        if last is not None and _large(guided):
-            converged.append((last, guided.name))
-    section.tables.append(Table(_claims_header(), rows, caption))
-    section.text += [_skipped(p, "gains", why) for p, (b, why) in ranges.items() if b is None]
-    if not any((g.problem, g.variant) in paper_values.PAPER_CELLS for g, _ in pairs):
-        section.text.append(
-            "The paper's claims are about its cells (cart pole, mazes 3..8); there is none "
-            "here, so they are not tested: the table gives the gains on these cells."
-        )
-        return section
-    if initial:
-        section.text.append(_verdict("initial phase", initial, paper_values.INITIAL_GAIN))
-    section.text.append(_converged_verdict(converged))
-    beyond = [g.name for g, _ in pairs if (g.problem, g.variant) not in paper_values.PAPER_CELLS]
-    if beyond:
-        section.text.append(
-            f"{', '.join(beyond)}: beyond the paper's cells, in the table but not in the verdicts."
-        )
-    return section
-
-
-def _converged_verdict(converged: list[tuple[Estimate, str]]) -> str:
-    problem, smallest = paper_values.CONVERGED_CLAIM
-    where = f"{problem_label(problem)} {variant_axis(problem)} >= {smallest}"
-    if converged:
-        return _verdict(f"after convergence, {where}", converged, paper_values.CONVERGED_GAIN)
-    return (
-        f"No cell of {where} among the paper's cells here: its 'after convergence in large "
-        "mazes' claim is not tested."
-    )
-
-
-def _verdict(phase: str, gains: list[tuple[Estimate, str]], claimed: float) -> str:
-    best, name = max(gains, key=lambda g: g[0].mean)
-    if best.high < claimed:
-        finding = f"our interval lies below the paper's 'up to {claimed:.0%}': not reproduced"
-    elif best.low > claimed:
-        finding = f"our interval lies above the paper's 'up to {claimed:.0%}': reproduced"
-    else:
-        finding = (
-            f"our interval contains the paper's 'up to {claimed:.0%}': consistent, not rejected"
-        )
-    return f"{phase}: the largest gain is {best.text('+.0%')} ({name}); {finding}."
-
-
 def _interval(point, interval) -> str:
     """rliable's point estimate and ``[2, 1]`` (or ``[2]``) interval as text."""
     low, high = np.ravel(interval)
@@ -521,12 +397,12 @@ def _rliable_section(cells: list[Cell], preset: str, folder: Path) -> Section | 
         f"stratified-bootstrap CIs ({RLIABLE_REPS} resamples)."
     )
     loaded = []
-    for problem in _problems(cells):
+    for problem in problems_of(cells):
         if split_corruption(problem)[1] is not None:
             continue  # a wrong utility's cells are the robustness section's
-        bounds, why = _checked_range(cells, problem)
+        bounds, why = checked_range(cells, problem)
         if bounds is None:
-            section.text.append(_skipped(problem, "aggregate statistics", why))
+            section.text.append(skipped(problem, "aggregate statistics", why))
         else:
             chosen = select(cells, problem, preset)
             loaded += chosen
@@ -612,7 +488,7 @@ def _cost_section(cell_table: pd.DataFrame) -> Section:
 
 def _setup_section(cells: list[Cell], cell_table: pd.DataFrame, presets: list[str]) -> Section:
     problems = []
-    for problem in _problems(cells):
+    for problem in problems_of(cells):
         variants = variants_of([c for c in cells if c.problem == problem])
         problems.append(
             f"{problem_label(problem)} ({', '.join(cell_name(problem, v) for v in variants)})"
@@ -641,8 +517,8 @@ SectionsOf = Callable[[list[Cell], pd.DataFrame, str, Path], list[Section]]
 
 def build(store: Store, folder: Path, extra: Sequence[SectionsOf] = ()) -> list[Section]:
     """The report's sections (writing its figures into ``folder``): setup, then per preset
-    one section per problem, the headline claims, rliable's aggregates, the robustness
-    section and the ``extra`` sections (the studies'), then the cost."""
+    one section per problem, the ``extra`` sections (the studies': the paper's headline
+    claims, what a wrong utility costs, ...) and rliable's aggregates, then the cost."""
     load_recorded_plugins(store)  # labels, ranges and gains of the user's problems too
     cells = load_cells(store)
     evaluations = store.evaluations() if extra else pd.DataFrame()
@@ -652,16 +528,12 @@ def build(store: Store, folder: Path, extra: Sequence[SectionsOf] = ()) -> list[
     stale = _stale_section(store, cell_table)
     sections += [stale] if stale is not None else []
     for preset in presets:
-        problems = _problems([c for c in cells if c.preset == preset])
+        problems = problems_of([c for c in cells if c.preset == preset])
         sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
-        shown = (
-            _claims_section(cells, preset),
-            _rliable_section(cells, preset, folder),
-            _robustness_section(cells, preset, folder),
-        )
-        sections += [s for s in shown if s is not None]
         for sections_of in extra:
             sections += sections_of(cells, evaluations, preset, folder)
+        aggregates = _rliable_section(cells, preset, folder)
+        sections += [aggregates] if aggregates is not None else []
     cold = _cold_start_section(cells, cell_table, folder)
     sections += [cold] if cold is not None else []
     sections.append(_cost_section(cell_table))
@@ -685,30 +557,6 @@ def _stale_section(store: Store, cell_table: pd.DataFrame) -> Section | None:
         "into this folder reruns them; 'dtguided status DIR' lists them."
     )
     return Section("Stale cells", [text], [Table(["cell", "what changed"], rows)])
-
-
-def _robustness_section(cells: list[Cell], preset: str, folder: Path) -> Section | None:
-    tables = robustness_tables(cells, preset)
-    if not tables:
-        return None
-    goals = goals_table(cells, preset)
-    tables = tables if goals is None else [goals, *tables]
-    section = Section(f"What a wrong utility costs ({preset})")
-    section.text.append(
-        "Each problem whose utility is corrupted (NAME+KIND@LEVEL, docs/robustness.md) against "
-        "the same problem with its true utility: per method, the mean return under the "
-        "corruption minus the method's own with the true utility (what the wrong heuristic "
-        f"takes away), and minus {method_label(paper_values.BASELINE)}'s (whether the method "
-        "still does as well as ignoring the heuristic)."
-    )
-    section.tables += [Table(header, rows, caption) for caption, header, rows in tables]
-    section.text.append(
-        "Figures: per task, each method's mean return minus "
-        f"{method_label(paper_values.BASELINE)}'s (paired by seed, mean over seeds) with the "
-        "true utility and under each corruption, over all episodes and the last 50."
-    )
-    section.figures += robustness_figures(cells, preset, folder)
-    return section
 
 
 def _cold_start_section(cells: list[Cell], cell_table: pd.DataFrame, folder: Path):

@@ -5,7 +5,12 @@ corruption (``docs/robustness.md``, ``results/robustness/README.md``)."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
+from dtguided.analysis import paper_values
+from dtguided.analysis.report import Section, Table
+from dtguided.analysis.results import Cell, method_label
+from dtguided.analysis.robustness import goals_table, robustness_figures, robustness_tables
 from dtguided.experiments.grid import variants_of
 from dtguided.problems.corrupted import CorruptedProblem
 from dtguided.problems.problem import SEPARATOR, get_problem
@@ -80,6 +85,34 @@ class RobustnessStudy(Study):
 
     def methods(self, scale):
         return QUICK_METHODS if scale == "quick" else METHODS
+
+    def sections(self, cells, evaluations, preset, folder):
+        section = _robustness_section(cells, preset, folder)
+        return [] if section is None else [section]
+
+
+def _robustness_section(cells: list[Cell], preset: str, folder: Path) -> Section | None:
+    tables = robustness_tables(cells, preset)
+    if not tables:
+        return None
+    goals = goals_table(cells, preset)
+    tables = tables if goals is None else [goals, *tables]
+    section = Section(f"What a wrong utility costs ({preset})")
+    section.text.append(
+        "Each problem whose utility is corrupted (NAME+KIND@LEVEL, docs/robustness.md) against "
+        "the same problem with its true utility: per method, the mean return under the "
+        "corruption minus the method's own with the true utility (what the wrong heuristic "
+        f"takes away), and minus {method_label(paper_values.BASELINE)}'s (whether the method "
+        "still does as well as ignoring the heuristic)."
+    )
+    section.tables += [Table(header, rows, caption) for caption, header, rows in tables]
+    section.text.append(
+        "Figures: per task, each method's mean return minus "
+        f"{method_label(paper_values.BASELINE)}'s (paired by seed, mean over seeds) with the "
+        "true utility and under each corruption, over all episodes and the last 50."
+    )
+    section.figures += robustness_figures(cells, preset, folder)
+    return section
 
 
 register_study(RobustnessStudy())
