@@ -125,6 +125,33 @@ def test_il_ppo_beats_ppo_early_on_cartpole(cartpole_imitation):
     assert il.mean() - base.mean() >= 20, (il.mean(), base.mean())
 
 
+def test_the_authors_warm_start_stores_the_experts_action_with_the_learners_log_prob():
+    """The expert samples its policy (utilities 5 and -5: action 0 nearly always); the stored
+    log-prob is that of the learner's own sample, action 1 with probability softmax(-1, 2)[1]
+    = 0.953, whatever the expert did (over 4,000 keys, within 0.01: 3 binomial sd)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dtguided.algos.method import Decision
+    from dtguided.algos.methods.il_ppo import ExpertActs
+
+    logits, utilities = jnp.array([-1.0, 2.0]), jnp.array([5.0, -5.0])
+    decision = Decision(logits, jnp.zeros(2), jnp.float32(0.0))
+    log_pi = np.asarray(jax.nn.log_softmax(logits))
+    keys = jax.random.split(jax.random.key(0), 4000)
+    for sample_expert in (True, False):
+        acting = ExpertActs(utility=None, sample_expert=sample_expert)
+
+        def step(key, acting=acting):
+            action = acting.choose(key, decision, utilities)
+            return action, acting.log_prob(key, decision, action)
+
+        actions, stored = map(np.asarray, jax.vmap(step)(keys))
+        assert actions.mean() < 0.01  # the expert's action 0
+        assert np.isin(stored, log_pi).all()
+        assert abs(np.mean(stored == log_pi[1]) - np.exp(log_pi[1])) < 0.01
+
+
 @pytest.mark.slow
 def test_expert_rollouts_act_with_the_expert(shortest_paths):
     method = ILPPO(imitation="expert-rollouts")

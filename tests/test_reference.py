@@ -25,6 +25,7 @@ import re
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -129,6 +130,11 @@ BEFORE_THE_WITHDRAWAL_STUDY = {
 }
 
 
+#: Methods whose records moved on purpose, with no configuration that gives the old ones: the
+#: ``original-code`` IL PPO's warm start became the authors' ``IL_PPO`` loop (its version 1).
+MOVED_ON_PURPOSE = {"original-code": ("il-ppo",)}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["paper", "original-code"])
 def test_grid_records_are_bitwise_the_reference(tmp_path, preset):
@@ -143,11 +149,15 @@ def test_grid_records_are_bitwise_the_reference(tmp_path, preset):
     ours = _grid(tmp_path, preset)
     assert len(ours) == 15 * 3 * 30
     changed = BEFORE_THE_WITHDRAWAL_STUDY[preset]
-    unchanged = ours["method"] != "dt-ppo"
+    moved = ["dt-ppo", *MOVED_ON_PURPOSE.get(preset, ())]
+    unchanged = ~ours["method"].isin(moved)
     _assert_same(
         ours[unchanged].reset_index(drop=True),
-        reference[reference["method"] != "dt-ppo"].reset_index(drop=True),
+        reference[~reference["method"].isin(moved)].reset_index(drop=True),
     )
+    for method in MOVED_ON_PURPOSE.get(preset, ()):
+        mine, theirs = (f[f["method"] == method]["return"] for f in (ours, reference))
+        assert not np.array_equal(mine.to_numpy(), theirs.to_numpy())
     guided = reference[reference["method"] == "dt-ppo"]
     assert not ours.loc[~unchanged, "return"].equals(guided["return"])  # the deliberate change
     for name, variants in PROBLEMS.items():

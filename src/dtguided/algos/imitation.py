@@ -28,10 +28,13 @@ BC_STEPS = 10_000
 @dataclass(frozen=True)
 class Expert:
     """A demonstrator: it acts by the argmax of ``utility``, and none of its episodes takes
-    more than ``episode_steps`` steps (the demonstration buffer is sized from it)."""
+    more than ``episode_steps`` steps (the demonstration buffer is sized from it).
+    ``policy``: the utility is a trained policy's logits, which the authors' IL PPO samples
+    (their SB3 expert's ``predict``); else it is a heuristic only its argmax follows."""
 
     utility: Utility
     episode_steps: int
+    policy: bool = False
 
 
 class Demonstrations(NamedTuple):

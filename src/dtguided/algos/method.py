@@ -11,6 +11,7 @@ role that the generic training program calls (Rejax's shape):
   by default nothing; :meth:`Method.acting_adaptation`: what a saved agent acts with in its
   place;
 - :meth:`Method.choose`: the action (a sample from those logits unless the method says else);
+  :meth:`Method.log_prob`: the log-prob stored with it (the acting policy's, by default);
 - :meth:`Method.record`: what it keeps from the step for its own update beside PPO's
   transition (a heuristic's value of the state and the next, whether a guide acted);
 - :meth:`Method.update`: inside the jitted iteration, what it learns from a rollout (given the
@@ -214,6 +215,12 @@ class Method:
     def choose(self, key: jax.Array, decision: Decision, utilities: jax.Array | None):
         del utilities
         return jax.random.categorical(key, decision.logits)
+
+    def log_prob(self, key: jax.Array, decision: Decision, action: jax.Array) -> jax.Array:
+        """The log-prob stored with the transition, PPO's old log-prob: by default the acting
+        policy's of the action taken (``key``: :meth:`choose`'s)."""
+        del key
+        return jax.nn.log_softmax(decision.logits)[action]
 
     def record(
         self,

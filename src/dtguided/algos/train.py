@@ -176,7 +176,7 @@ def env_step(
         state.adaptation,
     )
     action = method.choose(act_key, decision, utilities)
-    log_prob = jax.nn.log_softmax(decision.logits)[action]
+    log_prob = method.log_prob(act_key, decision, action)
 
     ts = env.step(step_key, state.env_state, action, env_params)
     belief, next_utilities = state.belief, None

@@ -150,7 +150,7 @@ class CartPoleProblem(Problem):
 
     def expert(self, env: CartPole, ppo: PPOConfig) -> Expert:
         params = env.default_params()
-        return Expert(network_utility(cartpole_expert(env, ppo)), int(params.max_steps))
+        return Expert(network_utility(cartpole_expert(env, ppo)), int(params.max_steps), True)
 
 
 register_problem(CartPoleProblem())

@@ -31,16 +31,28 @@ _DEMO_STREAM = 0x64656D6F
 
 @dataclass(frozen=True)
 class ExpertActs(PPO):
-    """PPO updated on rollouts in which the expert acts (the authors' warm start); the
-    transitions' log-probs are the network's own. Not registered: a part of IL PPO."""
+    """PPO updated on rollouts in which the expert acts, as the authors' ``IL_PPO`` loop
+    does (``main.py``): the expert samples its action from its own policy (SB3's ``predict``,
+    not deterministic; an expert that is no policy, the maze's shortest path, takes its
+    argmax), and the transition keeps that action with the log-prob of the action the learner
+    itself sampled in that state, so PPO's ratio compares the learner's policy at the expert's
+    action with its own at another. Not registered: a part of IL PPO."""
 
     name = "il-ppo-expert-rollouts"
     label = "IL PPO warm start"
     utility: Utility | None = None
+    sample_expert: bool = False
 
     def choose(self, key, decision, utilities):
-        del key, decision
+        del decision
+        if self.sample_expert:
+            return jax.random.categorical(key, utilities)
         return jnp.argmax(utilities)
+
+    def log_prob(self, key, decision, action):
+        del action
+        own = jax.random.categorical(jax.random.fold_in(key, 1), decision.logits)
+        return jax.nn.log_softmax(decision.logits)[own]
 
 
 def clone(
@@ -75,14 +87,19 @@ def clone(
 @dataclass(frozen=True)
 class ILPPO(PPO):
     """``imitation="clone"``: behaviour cloning on ``DEMO_EPISODES`` demonstrations (the
-    paper); ``"expert-rollouts"`` (the authors' code): ``DEMO_EPISODES`` episodes in which the
-    expert acts while PPO updates the learner on those rollouts."""
+    paper's text); ``"expert-rollouts"`` (the authors' code): ``DEMO_EPISODES`` episodes in
+    which the expert acts while PPO updates the learner on those rollouts (:class:`ExpertActs`),
+    then the curve starts."""
 
     name = "il-ppo"
     label = "IL PPO"
     colour = "tab:purple"
     hatch = "x"
     summary = "PPO warm-started by imitating the problem's expert"
+    #: 1: the expert-rollouts warm start is the authors' loop (a sampled expert action, the
+    #: learner's own sampled log-prob); version 0 stored the greedy expert's action with its
+    #: own log-prob under the learner.
+    version = 1
 
     imitation: Literal["clone", "expert-rollouts"] = "clone"
 
@@ -105,7 +122,7 @@ class ILPPO(PPO):
         start = time.perf_counter()
         expert = runs.problem.expert(runs.env, self.ppo)
         if self.imitation == "expert-rollouts":
-            acting = ExpertActs(self.ppo, utility=expert.utility)
+            acting = ExpertActs(self.ppo, utility=expert.utility, sample_expert=expert.policy)
             warm = train_from(Runs(runs.env, acting, runs.seeds, runs.env_params, DEMO_EPISODES))
             return WarmStart(warm.learners, warm.env_steps, time.perf_counter() - start)
         steps = DEMO_EPISODES * expert.episode_steps
