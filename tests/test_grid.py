@@ -274,6 +274,21 @@ def test_an_arm_runs_as_its_base_with_its_changes_under_its_own_name():
         GridSpec(arms={"dt-ppo": {"update_guidance": "current"}})
     with pytest.raises(ValueError, match="is an arm"):
         configure("dt-ppo+current", get_problem("cartpole"))
+    with pytest.raises(ValueError, match="arm 'dt-ppo\\+typo' cannot be built: unknown"):
+        GridSpec(problems={"cartpole": (None,)}, arms={"dt-ppo+typo": {"update_guidance": "x"}})
+    with pytest.raises(ValueError, match="arm 'dt-ppo\\+deep' cannot be built"):
+        GridSpec(problems={"cartpole": (None,)}, arms={"dt-ppo+deep": {"ppo.nope": 1}})
+    # A probe evaluates networks that learn, of its methods only (arms by their base).
+    from types import SimpleNamespace
+
+    from dtguided.experiments.evaluation import Probe
+
+    def saved(method):
+        return SimpleNamespace(meta={"cell": {"method": method}})
+
+    probe = Probe((40,), methods=("dt-ppo",))
+    assert probe.wants(saved("dt-ppo+current")) and not probe.wants(saved("ppo"))
+    assert not Probe((40,)).wants(saved("dt")) and Probe((40,)).wants(saved("ppo"))
 
 
 def test_cells_with_their_own_episodes_run_as_their_own_jobs():

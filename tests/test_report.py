@@ -210,6 +210,25 @@ def test_every_method_has_a_colour_of_its_own():
     assert method_colour("not-registered") in FALLBACK_COLOURS
 
 
+def test_a_figures_arms_have_colours_apart_from_each_other_and_its_methods():
+    from itertools import combinations
+
+    from matplotlib.colors import to_rgb
+
+    from dtguided.analysis.results import method_colours
+    from dtguided.studies.withdrawal import ARMS
+
+    names = ["ppo", "dt-ppo", *ARMS]
+    colours = {n: np.array(to_rgb(c)) for n, c in method_colours(names).items()}
+    assert sorted(colours) == sorted(names)
+    close = [
+        (a, b)
+        for a, b in combinations(colours, 2)
+        if np.linalg.norm(colours[a] - colours[b]) < 0.25
+    ]
+    assert not close, close
+
+
 def test_the_cold_start_is_drawn_on_the_papers_mazes_only(tmp_path):
     """A 16x16 maze's first episodes run to a cap of 2,560 steps, each one drawn: no figure."""
     zeros = np.zeros((2, 3))

@@ -21,7 +21,7 @@ import pandas as pd
 from dtguided.analysis.results import (
     Cell,
     as_variant,
-    method_colour,
+    method_colours,
     method_hatch,
     method_label,
     method_order,
@@ -49,10 +49,11 @@ def _save(fig, folder: Path, name: str) -> list[Path]:
 
 
 def _curves(ax, cells: list[Cell], title: str) -> None:
+    colours = method_colours(c.method for c in cells)
     for cell in sorted(cells, key=lambda c: method_order(c.method)):
         mean, low, high = bootstrap_curve(moving_mean(cell.returns, SMOOTHING))
         x = np.arange(mean.size)
-        colour = method_colour(cell.method)
+        colour = colours[cell.method]
         ax.plot(x, mean, color=colour, label=method_label(cell.method), lw=1.4)
         ax.fill_between(x, low, high, color=colour, alpha=0.2, lw=0)
     ax.set_title(title)
@@ -91,6 +92,7 @@ def learning_curves(
 
 def _grouped_bars(ax, table: Bars, variants: list[int | None], axis: str) -> None:
     methods = sorted(table, key=method_order)
+    colours = method_colours(methods)
     width = 0.8 / max(len(methods), 1)
     for i, method in enumerate(methods):
         values = [table[method].get(v, (np.nan, np.nan, np.nan)) for v in variants]
@@ -102,7 +104,7 @@ def _grouped_bars(ax, table: Bars, variants: list[int | None], axis: str) -> Non
             width,
             yerr=err,
             capsize=2,
-            color=method_colour(method),
+            color=colours[method],
             hatch=method_hatch(method),
             edgecolor="black",
             lw=0.4,
@@ -166,8 +168,9 @@ def performance_profiles(
     """rliable's performance profiles (share of runs with a normalised score above tau), one
     line per method with its 95% band, in the methods' registered colours and order."""
     fig, ax = plt.subplots(figsize=(6, 4))
+    colours = method_colours(profiles)
     for method in sorted(profiles, key=method_order):
-        colour = method_colour(method)
+        colour = colours[method]
         ax.plot(taus, profiles[method], color=colour, label=method_label(method), lw=1.4)
         low, high = bands[method]
         ax.fill_between(taus, low, high, color=colour, alpha=0.2, lw=0)

@@ -9,6 +9,7 @@ range) so that the report never fails on them.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -27,10 +28,25 @@ if TYPE_CHECKING:
 #: Colours of the methods that are not registered here, chosen by a checksum of the name
 #: (none is a built-in method's colour: ``tests/test_report.py``).
 FALLBACK_COLOURS = ("navy", "teal", "salmon", "darkkhaki", "chocolate")
-#: Colours of arms (``dt-ppo+current``), apart from their base's, by a checksum of the name.
-ARM_COLOURS = tuple(
-    f"tab:{c}"
-    for c in ("blue", "orange", "green", "red", "purple", "brown", "pink", "gray", "olive", "cyan")
+#: Colours of arms (``dt-ppo+current``) in one figure (:func:`method_colours`), in this order,
+#: those near a colour already in the figure skipped.
+ARM_COLOURS = (
+    "black",
+    "gold",
+    "deepskyblue",
+    "magenta",
+    "darkgreen",
+    "sienna",
+    "slategray",
+    "lime",
+    "indigo",
+    "darkorange",
+    "turquoise",
+    "crimson",
+    "olive",
+    "hotpink",
+    "steelblue",
+    "tan",
 )
 
 
@@ -68,13 +84,32 @@ def method_reads(name: str) -> str | None:
 
 
 def method_colour(name: str) -> str:
-    """The method's registered colour; else one of the fallback colours chosen by a checksum of
-    its name, so a name keeps its colour across figures, reports and processes."""
+    """The method's registered colour (an arm's: its base's); else one of the fallback colours
+    chosen by a checksum of its name, so a name keeps its colour across figures, reports and
+    processes. A figure with arms takes :func:`method_colours`."""
     method = _method(name)
-    if method is not None and method.colour is not None and split_arm(name)[1] is None:
+    if method is not None and method.colour is not None:
         return method.colour
-    palette = FALLBACK_COLOURS if split_arm(name)[1] is None else ARM_COLOURS
-    return palette[zlib.crc32(name.encode()) % len(palette)]
+    return FALLBACK_COLOURS[zlib.crc32(name.encode()) % len(FALLBACK_COLOURS)]
+
+
+def method_colours(names: Iterable[str]) -> dict[str, str]:
+    """The colours of one figure's methods: each method its own (:func:`method_colour`), each
+    arm the next of :data:`ARM_COLOURS` (in legend order) not near a colour already taken, so
+    that no two lines of the figure share one (cycling where a figure has more arms)."""
+    from matplotlib.colors import to_rgb
+
+    names = sorted(set(names), key=method_order)
+    colours = {n: method_colour(n) for n in names if split_arm(n)[1] is None}
+    taken = [np.array(to_rgb(c)) for c in colours.values()]
+    free = [
+        c
+        for c in ARM_COLOURS
+        if all(np.linalg.norm(np.array(to_rgb(c)) - t) >= 0.25 for t in taken)
+    ]
+    arms = [n for n in names if split_arm(n)[1] is not None]
+    colours.update({arm: free[i % len(free)] for i, arm in enumerate(arms)})
+    return colours
 
 
 def method_hatch(name: str) -> str:
@@ -233,6 +268,12 @@ def select(cells: list[Cell], problem: str, preset: str) -> list[Cell]:
 def variants_of(cells: list[Cell]) -> list[int | None]:
     """The variants the cells cover, in order."""
     return sorted({c.variant for c in cells}, key=variant_order)
+
+
+def paired(cell: Cell | None, other: Cell | None) -> bool:
+    """Whether both cells are there and ran the same seeds (run i of each: seed i's maze),
+    so that their runs can be compared pair by pair."""
+    return cell is not None and other is not None and np.array_equal(cell.seeds, other.seeds)
 
 
 def find(

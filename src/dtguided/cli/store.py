@@ -8,13 +8,12 @@ import sys
 from contextlib import ExitStack
 from pathlib import Path
 
-from dtguided.algos.method import method_names
 from dtguided.cli.arguments import (
     DEFAULT_OUT,
     add_grid_options,
     checked_variants,
     grid_spec,
-    names_of,
+    method_names_of,
     problem_names_of,
     sizes,
     variant_spec,
@@ -104,9 +103,9 @@ def add_store_commands(commands) -> None:
     )
     merge.add_argument(
         "--agents",
-        type=names_of(method_names, "method"),
+        type=method_names_of,
         metavar="METHODS",
-        help="copy only the cells of these comma-separated methods (default: every method)",
+        help="copy only the cells of these comma-separated methods or arms (default: every method)",
     )
     merge.set_defaults(handler=_merge, parser=merge)
     migrate = commands.add_parser(

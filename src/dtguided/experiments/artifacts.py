@@ -208,7 +208,7 @@ class SavedAgents:
             problem = get_problem(cell["problem"])
             base = configure(split_arm(cell["method"])[0], problem, cell["preset"])
             options = [  # a dataclass option (a prior, a schedule) was saved as its fields
-                (name, type(getattr(base, name))(**value) if isinstance(value, dict) else value)
+                (name, type(_field(base, name))(**value) if isinstance(value, dict) else value)
                 for name, value in self.meta["options"]
             ]
             method = configured(problem, cell["method"], cell["preset"], options)
@@ -277,6 +277,13 @@ def read_agents(path: Path) -> SavedAgents:
     if any(shape != (runs, len(episodes)) for shape in shapes) or not params:
         raise AgentFileError(f"{str(path)!r} is an inconsistent agents file (its shapes)")
     return SavedAgents(path, meta, Checkpoints(episodes, params, env_steps, minibatches, beliefs))
+
+
+def _field(value, name: str):
+    """A field of ``value``, or of its fields for a dotted name (``ppo.bootstrap_truncation``)."""
+    for part in name.split("."):
+        value = getattr(value, part)
+    return value
 
 
 def find_agents(

@@ -18,8 +18,13 @@ import numpy as np
 import pandas as pd
 
 from dtguided.algos.acting import Agent
-from dtguided.algos.method import split_arm
-from dtguided.experiments.artifacts import AGENTS_FOLDER, SavedAgents, find_agents
+from dtguided.algos.method import get_method, split_arm
+from dtguided.experiments.artifacts import (
+    AGENTS_FOLDER,
+    AgentFileError,
+    SavedAgents,
+    find_agents,
+)
 from dtguided.experiments.store import Store
 
 EVAL_STREAM = 0x6576616C  # "eval": keeps evaluation episodes apart from every training stream
@@ -101,16 +106,26 @@ class Probe:
     methods: tuple[str, ...] | None = None
 
     def wants(self, saved: SavedAgents) -> bool:
-        method = saved.meta["cell"]["method"]
-        return self.methods is None or split_arm(method)[0] in self.methods
+        """Whether it evaluates ``saved``'s cell: one of its methods (an arm by its base),
+        whose network has an actor that learns."""
+        base = split_arm(saved.meta["cell"]["method"])[0]
+        if self.methods is not None and base not in self.methods:
+            return False
+        try:
+            method = get_method(base)
+        except ValueError:
+            return False
+        return method.learns and method.has_actor
 
 
 def run_probes(
     folder: Path, store: Store, probes: tuple[Probe, ...], on_cell: Callable[[str], None] = print
 ) -> int:
     """Evaluate, into ``store``, what ``probes`` ask of the saved agents in ``folder`` whose
-    cells ``store`` holds and that are not evaluated so already; the number of (cell,
-    checkpoint) evaluations made. ``on_cell(text)`` reports each."""
+    cells ``store`` holds and that are not evaluated so already (as many episodes per run);
+    the number of (cell, checkpoint) evaluations made. ``on_cell(text)`` reports each, and
+    each cell whose file cannot be played or lacks a probed checkpoint (its networks were
+    kept every other number of episodes)."""
     if not probes or not (folder / AGENTS_FOLDER).is_dir():
         return 0
     stored = set(store.cells()["cell_hash"])
@@ -121,15 +136,21 @@ def run_probes(
         if cell not in stored:
             continue
         kept = {int(e) for e in saved.checkpoints.episodes}
-        for probe in probes:
-            for checkpoint in probe.checkpoints if probe.wants(saved) else ():
-                if checkpoint not in kept:
+        for probe in (p for p in probes if p.wants(saved)):
+            missing = [c for c in probe.checkpoints if c not in kept]
+            if missing:
+                on_cell(f"warning: {saved.name} kept no network at episode(s) {missing}")
+            for checkpoint in (c for c in probe.checkpoints if c in kept):
+                how = (cell, checkpoint, probe.guidance_weight, probe.greedy)
+                if done.get(how) == probe.episodes:
                     continue
-                if (cell, checkpoint, probe.guidance_weight, probe.greedy) in done:
-                    continue
-                result = evaluate(
-                    saved, probe.episodes, probe.greedy, probe.guidance_weight, checkpoint
-                )
+                try:
+                    result = evaluate(
+                        saved, probe.episodes, probe.greedy, probe.guidance_weight, checkpoint
+                    )
+                except AgentFileError as error:
+                    on_cell(f"warning: {saved.name} not evaluated: {error}")
+                    break
                 store.write_evaluations(result.frame())
                 on_cell(f"evaluated {saved.name} at episode {checkpoint}")
                 made += 1

@@ -103,7 +103,8 @@ class GridSpec:
                 raise ValueError(f"arm {arm!r} changes {unknown}, not fields of {base}")
         for method in self.methods or ():
             if split_arm(method)[1] is not None and method not in self.arms:
-                raise ValueError(f"unknown arm {method!r}; this grid's: {', '.join(self.arms)}")
+                known = f"this study's: {', '.join(self.arms)}" if self.arms else "it has none"
+                raise ValueError(f"unknown arm {method!r} ({known})")
             get_method(method)
         problems = {}
         for name, variants in self.problems.items():
@@ -113,6 +114,8 @@ class GridSpec:
             problem.check_available()
             problems[problem.name] = tuple(problem.check_variant(v) for v in variants)
         object.__setattr__(self, "problems", problems)
+        for arm in self.arms:
+            _check_arm(arm, self.options(arm), problems, self.presets)
         for method in self.methods or ():
             _check_runs_somewhere(method, problems, self.presets, self.arms)
 
@@ -145,6 +148,25 @@ class GridSpec:
     def options(self, method: str) -> tuple[tuple[str, Any], ...]:
         """An arm's changes to its base method's fields (none for a method)."""
         return tuple(self.arms.get(method, {}).items())
+
+
+def _check_arm(arm: str, options, problems: Mapping[str, tuple], presets: Sequence[str]) -> None:
+    """Build ``arm`` once, on the first cell its base method takes, so that a change its base
+    refuses (an unknown value, a field of a field that is not there) is an error, not an arm
+    that silently runs nowhere."""
+    base = get_method(split_arm(arm)[0])
+    for name, variants in problems.items():
+        problem = get_problem(name)
+        for variant in variants:
+            try:
+                base.check(problem, variant)
+            except ValueError:
+                continue
+            try:
+                configured(problem, arm, presets[0], options)
+            except (TypeError, ValueError, AttributeError) as error:
+                raise ValueError(f"arm {arm!r} cannot be built: {error}") from None
+            return
 
 
 def _check_runs_somewhere(

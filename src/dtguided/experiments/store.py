@@ -449,16 +449,20 @@ class Store:
         finally:
             self.con.unregister("evaluations_frame")
 
-    def evaluated(self) -> set[tuple[str, int, float | None, bool]]:
-        """The (cell hash, checkpoint, guidance weight, greedy) of every stored evaluation."""
+    def evaluated(self) -> dict[tuple[str, int, float | None, bool], int]:
+        """``{(cell hash, checkpoint, guidance weight, greedy): episodes}`` of every stored
+        evaluation (its fewest episodes over the cell's runs)."""
         tables = {row[0] for row in self.con.execute("SHOW TABLES").fetchall()}
         if "evaluations" not in tables:
-            return set()
+            return {}
         rows = self.con.execute(
-            "SELECT DISTINCT r.cell_hash, v.checkpoint, v.guidance_weight, v.greedy "
-            "FROM evaluations v JOIN runs r USING (run_id)"
+            "SELECT cell_hash, checkpoint, guidance_weight, greedy, min(n) FROM (SELECT "
+            "r.cell_hash, v.checkpoint, v.guidance_weight, v.greedy, v.run_id, count(*) n "
+            "FROM evaluations v JOIN runs r USING (run_id) GROUP BY ALL) GROUP BY ALL"
         ).fetchall()
-        return {(h, int(c), None if w is None else float(w), bool(g)) for h, c, w, g in rows}
+        return {
+            (h, int(c), None if w is None else float(w), bool(g)): int(n) for h, c, w, g, n in rows
+        }
 
     def evaluations(self) -> pd.DataFrame:
         """Every evaluated episode with its run's problem, variant, method, preset and seed

@@ -19,10 +19,11 @@ import numpy as np
 
 from dtguided.analysis.figures import heat_maps
 from dtguided.analysis.report import Section, Table
-from dtguided.analysis.results import Cell, find, problem_label
+from dtguided.analysis.results import Cell, find, paired
 from dtguided.analysis.statistics import Estimate, bootstrap_dip, bootstrap_mean, window_means
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import linear
+from dtguided.problems.problem import get_problem
 from dtguided.studies.study import Study, register_study, restricted
 
 TEMPERATURES = (0.1, 0.25, 0.5, 1.0, 2.0)
@@ -106,15 +107,16 @@ def measures(cell: Cell, baseline: Cell) -> tuple[Estimate, Estimate, Estimate]:
 
 def _section(cells, problem: str, variant, preset: str, folder: Path) -> Section:
     """The table of every setting measured, and the heat maps' figure."""
-    title = f"Ablation: temperature and decay, {problem_label(problem)} ({preset})"
+    shown = get_problem(problem).cell_name(variant)
+    title = f"Ablation: temperature and decay, {shown} ({preset})"
     baseline = find(cells, problem, "ppo", preset, variant)
-    if baseline is None:
-        return Section(title, text=["No PPO cell on the same seeds: nothing to compare with."])
     found = {
         s: cell
         for s in settings()
-        if (cell := find(cells, problem, s.arm, preset, variant)) is not None
+        if paired(cell := find(cells, problem, s.arm, preset, variant), baseline)
     }
+    if not found:
+        return Section(title, text=["No PPO cell on the same seeds: nothing to compare with."])
     table = {s: measures(cell, baseline) for s, cell in found.items()}
     first, last = map(bootstrap_mean, first_and_last(baseline.returns))
     rows = []
@@ -133,7 +135,7 @@ def _section(cells, problem: str, variant, preset: str, folder: Path) -> Section
         grids,
         [f"T = {t:g}" for t in TEMPERATURES] + ["linear"],
         [f"{d:,}" for d in DECAYS],
-        title=f"{problem_label(problem)}: DT-guided PPO's temperature and decay",
+        title=f"{shown}: DT-guided PPO's temperature and decay",
         xlabel="decay: steps until w = 0",
         folder=folder,
         name=name,

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dtguided.analysis import paper_values
 from dtguided.analysis.report import Section, Table
-from dtguided.analysis.results import find, method_label, method_order
+from dtguided.analysis.results import find, method_label, method_order, paired
 from dtguided.analysis.statistics import bootstrap_mean, phase_means
 from dtguided.guidance.priors import Prior
 from dtguided.guidance.schedules import per_call
@@ -75,7 +75,7 @@ def _section(cells, problem: str, variant, preset: str) -> Section:
     for cell in [base, *sorted(chosen, key=lambda c: method_order(c.method))]:
         first, last = phase_means(cell.returns)
         difference = "-"
-        if cell is not base:
+        if cell is not base and paired(cell, base):
             difference = bootstrap_mean(cell.run_means() - base.run_means()).text("+.3f")
         rows.append(
             [

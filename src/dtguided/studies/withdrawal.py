@@ -18,7 +18,7 @@ from pathlib import Path
 from dtguided.algos.method import configure, split_arm
 from dtguided.analysis.figures import learning_curves
 from dtguided.analysis.report import Section, Table
-from dtguided.analysis.results import find, method_label, method_order
+from dtguided.analysis.results import find, method_label, method_order, paired
 from dtguided.analysis.statistics import bootstrap_dip, bootstrap_mean, paired_relative_gain
 from dtguided.experiments.evaluation import Probe
 from dtguided.experiments.jobs import configured
@@ -50,6 +50,8 @@ ARMS = {
 WINDOWS = (50, 100, 150)
 #: The episodes after which each run's network is probed alone.
 PROBED = (40, 80, 120, 160, 200)
+#: Each run's network alone (w = 0) on fresh episodes at :data:`PROBED`.
+PROBE = Probe(PROBED, guidance_weight=0.0, episodes=10, methods=("dt-ppo",))
 #: The curve's columns: the mean return over the 20 episodes from each of these.
 POINTS = tuple(range(0, 240, 20))
 
@@ -62,7 +64,7 @@ class WithdrawalStudy(Study):
         "(results/withdrawal/README.md)"
     )
     checkpoints = 40
-    probes = (Probe(PROBED, guidance_weight=0.0, episodes=10, methods=("dt-ppo",)),)
+    probes = (PROBE,)
 
     def cells(self, scale, problems, variants):
         quick = scale == "quick"
@@ -115,7 +117,7 @@ def _section(cells, evaluations, problem: str, variant, preset: str, folder: Pat
         if cell.method in ARMS and _arm_config(source, cell.method, preset) == default:
             name += f" (the {preset} default)"
         gains = "-"
-        if baseline is not None and cell.method != "ppo":
+        if paired(cell, baseline) and cell.method != "ppo":
             gains = " / ".join(
                 paired_relative_gain(
                     cell.returns[:, :w].mean(axis=1), baseline.returns[:, :w].mean(axis=1), worst
@@ -138,8 +140,9 @@ def _section(cells, evaluations, problem: str, variant, preset: str, folder: Pat
         f"DT-guided PPO's update variants on {shown} ({preset} preset), "
         f"{len(chosen[0].seeds)} seeds: the mean return over the 20 episodes from each column's, "
         "the mean over all episodes and the withdrawal dip (95% CIs over seeds), each run's "
-        "network alone (w = 0) on 10 fresh episodes after that many training episodes (mean "
-        "over runs), and the gain over PPO, paired by seed."
+        f"network alone (w = 0) on {PROBE.episodes} fresh episodes after that many training "
+        "episodes (mean over runs), and the gain over PPO, paired by seed ('-' where PPO ran "
+        "other seeds)."
     )
     return Section(
         f"Withdrawal: {shown} ({preset})",
