@@ -146,8 +146,12 @@ class GridSpec:
         return (*method_names(), *self.arms)
 
     def options(self, method: str) -> tuple[tuple[str, Any], ...]:
-        """An arm's changes to its base method's fields (none for a method)."""
-        return tuple(self.arms.get(method, {}).items())
+        return arm_options(self.arms, method)
+
+
+def arm_options(arms: Mapping[str, Mapping[str, Any]], method: str) -> tuple[tuple[str, Any], ...]:
+    """An arm's changes to its base method's fields, as a job's options (none for a method)."""
+    return tuple(arms.get(method, {}).items())
 
 
 def _check_arm(arm: str, options, problems: Mapping[str, tuple], presets: Sequence[str]) -> None:
@@ -170,11 +174,11 @@ def _check_arm(arm: str, options, problems: Mapping[str, tuple], presets: Sequen
 
 
 def _check_runs_somewhere(
-    method: str, problems: Mapping[str, tuple], presets: Sequence[str], arms: Mapping = {}
+    method: str, problems: Mapping[str, tuple], presets: Sequence[str], arms: Mapping
 ) -> None:
     """Refuse a method asked for by name that none of the grid's cells can run, with the
     method's own reason (rather than a grid of 0 cells)."""
-    reasons = list(_refusals(method, problems, presets, tuple(arms.get(method, {}).items())))
+    reasons = list(_refusals(method, problems, presets, arm_options(arms, method)))
     if None not in reasons:
         raise ValueError(f"{method} runs on no cell of this grid: {reasons[0]}")
 
@@ -193,14 +197,12 @@ def runnable(
     methods: Sequence[str],
     problems: Mapping[str, tuple],
     presets: Sequence[str],
-    arms: Mapping[str, Mapping[str, Any]] = {},
+    arms: Mapping[str, Mapping[str, Any]],
 ) -> tuple[str, ...]:
     """A study's own methods (and arms) that run on some cell of its problems (a method asked
     for by name and running nowhere is refused instead: :func:`_check_runs_somewhere`)."""
     return tuple(
-        m
-        for m in methods
-        if None in _refusals(m, problems, presets, tuple(arms.get(m, {}).items()))
+        m for m in methods if None in _refusals(m, problems, presets, arm_options(arms, m))
     )
 
 
