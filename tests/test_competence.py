@@ -27,30 +27,39 @@ def _episode(state, episode_return, steps=1):
 
 
 def test_the_cap_is_cut_by_welchs_t_after_each_probe():
-    knobs = (PROBE_EVERY, competence.PROBE_EVERY_UNPROVEN, competence.BUDGET, competence.PROVEN)
-    assert (*knobs, WINDOW, competence.THRESHOLD, competence.RATE) == (50, 4, 3, 0.5, 8, 0.0, 1.0)
+    knobs = (competence.FIRST_PROBE, PROBE_EVERY, competence.PROBE_EVERY_UNPROVEN)
+    assert (*knobs, competence.BUDGET, competence.PROVEN) == (3, 50, 4, 3, 0.5)
+    assert (WINDOW, competence.THRESHOLD, competence.RATE) == (8, 0.0, 1.0)
     state = start()
-    assert probing(state)  # episode 0: the first probe, acted at w = 0
-    assert float(competence.weight(state, jnp.float32(0.7))) == 0.0
-    state = _episode(state, 20.0)
-    assert (float(state.cap), float(state.t)) == (1.0, 0.0)  # one probe: no comparison yet
-    for episode_return in (9.0, 10.0, 8.0):  # episodes 1..3: guided (one probe in 4 unproven)
+    for episode_return in (9.0, 10.0, 8.0):  # episodes 0..2: guided, before the first probe
         assert not probing(state)
         np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.7)
+        assert float(competence.trust(state)) == 1.0
+        state = _episode(state, episode_return)
+    assert probing(state)  # episode 3: the first probe, acted at w = 0 and not distilled
+    assert float(competence.weight(state, jnp.float32(0.7))) == 0.0
+    assert float(competence.trust(state)) == 0.0
+    state = _episode(state, 11.0, steps=3)
+    # One probe: its t against the guided (9, 10, 8), the probe taken to have their variance 1:
+    # (9 - 11) / sqrt(1/3 + 1/1) = -1.7321 (scipy.stats.ttest_ind(equal_var=True) agrees).
+    assert float(state.t) == pytest.approx(-1.7320508, abs=1e-5)
+    assert float(state.cap) == pytest.approx(0.1769212, abs=1e-6)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.1769212, rtol=1e-5)
+    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.05)), 0.05)
+    np.testing.assert_allclose(competence.trust(state), 0.1769212, rtol=1e-5)
+    for episode_return in (9.0, 10.0, 8.0):  # cut, so one probe in 4: episodes 4..6 guided
+        assert not probing(state)
         state = _episode(state, episode_return)
     assert probing(state)
-    state = _episode(state, 35.0, steps=3)  # episode 4: the second probe
-    # Welch's t of the guided returns (9, 10, 8) against the probes (20, 35), by hand:
-    # means 9 and 27.5, variances 1 and 112.5, se = sqrt(1/3 + 112.5/2) = 7.5222,
-    # t = -2.4594 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = exp(-2.4594).
+    state = _episode(state, 35.0)  # episode 7: the second probe
+    # Welch's t of the guided (9, 10, 8, 9, 10, 8) against the probes (11, 35), by hand:
+    # means 9 and 23, variances 0.8 and 288, se = sqrt(0.8/6 + 288/2) = 12.0055,
+    # t = -1.1661 (scipy.stats.ttest_ind(equal_var=False) agrees); cap = 0.17692 * exp(-1.1661).
     assert float(welch_t(state.guided, state.guided_count, state.probes, state.probe_count)) == (
-        pytest.approx(-2.4593903, abs=1e-5)
+        pytest.approx(-1.1661269, abs=1e-5)
     )
-    assert float(state.cap) == pytest.approx(0.0854871, abs=1e-6)
-    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.7)), 0.0854871, rtol=1e-5)
-    np.testing.assert_allclose(competence.weight(state, jnp.float32(0.05)), 0.05)
-    assert (int(state.guided_count), int(state.probe_count)) == (3, 2)
-    assert float(state.t) == pytest.approx(-2.4593903, abs=1e-5)
+    assert float(state.cap) == pytest.approx(0.0551236, abs=1e-6)
+    assert (int(state.guided_count), int(state.probe_count)) == (6, 2)
     kinds = []
     for _ in range(8):
         kinds.append(bool(probing(state)))
@@ -62,12 +71,14 @@ def test_the_cap_is_cut_by_welchs_t_after_each_probe():
 def test_a_utility_found_ahead_spends_its_budget_then_one_episode_in_50():
     state = start()
     kinds = []
-    for _ in range(60):  # probes 10, 12, 11; guided 11.2: t = 0.2, then 0.35 (not proven)
+    for _ in range(61):  # guided 8, 14, 11.6 in turn; probes 10, 12, 12: t 0.34, 0.13, 0.24
         kinds.append(bool(probing(state)))
-        probe_return = (10.0, 12.0, 11.0, 11.0)[min(int(state.probe_count), 3)]
-        state = _episode(state, probe_return if kinds[-1] else 11.2)
+        probe_return = (10.0, 12.0, 12.0)[min(int(state.probe_count), 2)]
+        guided_return = (8.0, 14.0, 11.6)[int(state.guided_count) % 3]
+        state = _episode(state, probe_return if kinds[-1] else guided_return)
     assert float(state.cap) == 1.0 and 0.0 < float(state.t) < competence.PROVEN
-    assert [episode for episode, probe in enumerate(kinds) if probe] == [0, 4, 8, 58]
+    assert [episode for episode, probe in enumerate(kinds) if probe] == [3, 7, 11]
+    assert probing(state)  # episode 61: 49 guided episodes after the third probe
 
 
 def test_comparisons_that_tell_nothing_keep_the_frequent_cadence():
@@ -77,7 +88,7 @@ def test_comparisons_that_tell_nothing_keep_the_frequent_cadence():
         kinds.append(bool(probing(state)))
         state = _episode(state, -1.0)
     assert (float(state.cap), float(state.t)) == (1.0, 0.0)
-    assert [episode for episode, probe in enumerate(kinds) if probe] == list(range(0, 30, 4))
+    assert [episode for episode, probe in enumerate(kinds) if probe] == list(range(3, 30, 4))
 
 
 def test_the_cadence_is_decided_again_at_every_probe():
@@ -97,14 +108,17 @@ def test_a_proven_utility_is_probed_one_episode_in_50():
         kinds.append(bool(probing(state)))
         state = _episode(state, 20.0 if kinds[-1] else 50.0 + len(kinds) % 3)
     probes = [episode for episode, probe in enumerate(kinds) if probe]
-    assert probes == [0, 4, 54, 104]  # proven after the second probe: 49 guided between
+    assert probes == [3, 53, 103]  # proven at the first probe: 49 guided between
     assert float(state.t) >= competence.PROVEN and float(state.cap) == 1.0
 
 
 def test_welchs_t_degenerate_cases_and_the_ring():
     ring = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
     one = jnp.zeros(WINDOW).at[0].set(5.0)
-    assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(1))) == 0.0  # fewer than two
+    assert float(welch_t(one, jnp.int32(1), ring, jnp.int32(8))) == 0.0  # fewer than two
+    assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(0))) == 0.0  # no probe
+    alone = (4.5 - 5.0) / np.sqrt(np.var(np.arange(1, 9), ddof=1) * (1 / 8 + 1))
+    assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(1))) == pytest.approx(alone)
     flat, low = jnp.full(WINDOW, 2.0), jnp.full(WINDOW, 1.0)
     assert float(welch_t(flat, jnp.int32(3), flat, jnp.int32(3))) == 0.0  # no spread, no gap
     capped = jnp.full(WINDOW, -0.9999937)  # an 8x8 maze's capped episode, in float32
@@ -122,11 +136,11 @@ def test_the_cap_never_rises_and_holds_while_guided_episodes_do_better():
     state = start()
     for episode in range(4 * PROBE_EVERY):
         state = _episode(state, 5.0 if probing(state) else 80.0 + episode % 3)
-    assert float(state.cap) == 1.0 and int(state.probe_count) == 5
+    assert float(state.cap) == 1.0 and int(state.probe_count) == 4  # episodes 3, 53, 103, 153
     cut_once = state._replace(cap=jnp.float32(0.3))
     for _ in range(PROBE_EVERY):
         cut_once = _episode(cut_once, 5.0 if probing(cut_once) else 80.0)
-    assert float(cut_once.cap) == pytest.approx(0.3)  # episodes 0, 4, 54, 104, 154: 5 probes
+    assert float(cut_once.cap) == pytest.approx(0.3)
 
 
 def test_adaptive_names_competence_and_is_refused_where_it_cannot_apply():
@@ -159,9 +173,9 @@ def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
     bad = train(cartpole.runs(inverted, seeds, episodes))
     scheduled = np.clip(1 - (good.end_steps - 1) / base.schedule.steps, 0, 1)
     probes = good.guidance_weights == 0.0  # the logged w of a probe is 0
-    assert np.all(probes[:, [0, 4]])
+    assert np.all(probes[:, 3]) and not np.any(probes[:, :3])
     early_probes = probes[:, :50].sum(axis=1)
-    assert early_probes.max() <= 8 and early_probes.mean() <= 4
+    assert early_probes.max() <= 8 and early_probes.mean() <= 3
     np.testing.assert_allclose(good.guidance_weights[~probes], scheduled[~probes], 1e-5)
     scheduled = np.clip(1 - (bad.end_steps - 1) / base.schedule.steps, 0, 1)
     ratio = bad.guidance_weights[:, 99] / scheduled[:, 99]

@@ -65,10 +65,16 @@ def test_distillation_is_the_kl_from_the_fused_to_the_network_policy():
         return e / e.sum(axis=1, keepdims=True)
 
     p, q = probs(fused), probs(net)
-    expected = np.mean(np.sum(p * np.log(p / q), axis=1))
-    assert float(distillation_loss(params, batch)) == pytest.approx(expected, rel=1e-4)
+    kl = np.sum(p * np.log(p / q), axis=1)
+    assert float(distillation_loss(params, batch)) == pytest.approx(kl.mean(), rel=1e-4)
     no_guidance = batch._replace(guidance=jnp.zeros_like(batch.guidance))
     assert float(distillation_loss(params, no_guidance)) == pytest.approx(0.0, abs=1e-7)
+    # Per-sample weights (the competence rule's trust: 0 on a probe, the cap elsewhere).
+    trust = np.array([1.0, 0.0, 0.25, 0.5, 0.0])
+    weighted = batch._replace(distillation_weight=jnp.asarray(trust, jnp.float32))
+    assert float(distillation_loss(params, weighted)) == pytest.approx(
+        np.mean(trust * kl), rel=1e-4
+    )
 
 
 @pytest.mark.parametrize("update_guidance", ["stored", "current"])

@@ -134,6 +134,8 @@ class Batch(NamedTuple):
     collected: jax.Array | None = None
     #: [num_actions]: log p_DT of the sample's state (the target of :func:`prior_kl`)
     log_prior: jax.Array | None = None
+    #: per-sample weight of :func:`distillation_loss` (None: 1 for every sample)
+    distillation_weight: jax.Array | None = None
 
 
 #: What the distillation pulls the network toward (:func:`distillation_loss`).
@@ -146,13 +148,17 @@ def distillation_loss(params: Params, batch: Batch) -> jax.Array:
     reaches 0 (``docs/method.md``). The target is ``batch.collected`` where the batch has it:
     the guided policy that collected the rollout, fixed for the update. Without, it is the
     fused policy rebuilt from the network at every step, which never settles while w > 0 and
-    sharpens the network toward the prior's argmax."""
+    sharpens the network toward the prior's argmax. ``batch.distillation_weight`` weighs each
+    sample's KL where the batch has it."""
     net = actor_logits(params, batch.obs)
     if batch.collected is None:
         target = jax.nn.log_softmax(jax.lax.stop_gradient(fuse(net, batch.guidance)))
     else:
         target = batch.collected
-    return jnp.mean(jnp.sum(jnp.exp(target) * (target - jax.nn.log_softmax(net)), axis=-1))
+    kl = jnp.sum(jnp.exp(target) * (target - jax.nn.log_softmax(net)), axis=-1)
+    if batch.distillation_weight is not None:
+        kl = batch.distillation_weight * kl
+    return jnp.mean(kl)
 
 
 def prior_kl(log_probs: jax.Array, log_prior: jax.Array) -> jax.Array:

@@ -1,25 +1,33 @@
 """Competence-based guidance: w falls when the guided policy does worse than the network alone.
 
 Some episodes of a run are *probes*, acted by the network alone (w = 0); the others are guided
-at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. The first episode is a probe; the
-cadence after is re-decided at every probe: one in :data:`PROBE_EVERY` while the utility has
-*proven* itself (the last comparison's t at least :data:`PROVEN`), or while at least
-:data:`BUDGET` probes are in, the last comparison found it ahead (t above 0) and the cap was
-never cut; one in :data:`PROBE_EVERY_UNPROVEN` otherwise. Probing is what the rule costs a good
-utility (on a maze a probe early on is a random walk), so it probes often only while the
+at ``min(w(t), cap)``, ``w(t)`` the time schedule's weight. The first probe is episode
+:data:`FIRST_PROBE` (after that many guided episodes, so that the first comparison can be made
+at its end); the cadence after is re-decided at every probe: one in :data:`PROBE_EVERY` while
+the utility has *proven* itself (the last comparison's t at least :data:`PROVEN`), or while at
+least :data:`BUDGET` probes are in, the last comparison found it ahead (t above 0) and the cap
+was never cut; one in :data:`PROBE_EVERY_UNPROVEN` otherwise. Probing is what the rule costs a
+good utility (on a maze a probe early on is a random walk), so it probes often only while the
 utility may be doing harm. A comparison that tells nothing (every return of both kinds equal,
 t = 0: a maze whose guided episodes and probes all hit the step cap) keeps the frequent
 cadence.
 
 At the end of each probe the returns of the last :data:`WINDOW` guided episodes are compared
-with those of the last :data:`WINDOW` probes by Welch's t statistic; where the guided ones are
-worse by more than :data:`THRESHOLD` standard errors the cap is cut,
+with those of the last :data:`WINDOW` probes by Welch's t statistic (with one probe so far, the
+probe is taken to have the guided episodes' spread: the t of one new draw against their mean);
+where the guided ones are worse by more than :data:`THRESHOLD` standard errors the cap is cut,
 
     cap <- cap * exp(-RATE * max(0, -t - THRESHOLD)),
 
 and it never rises again: while the utility helps (the guided returns are not worse) w follows
 the time schedule. A threshold of 0 cuts on any shortfall: a wrong cut costs little (the
 network alone was doing as well), a late one costs the run (``docs/robustness.md``).
+
+The cap also weighs DT-guided PPO's distillation, sample by sample (:func:`trust`): the pull
+toward the policy that collected a sample is a pull toward the guided policy only where the
+guidance acted; on a probe, or under a cap near 0, the collected policy is the network's own
+old one, and the pull would only hold the network back where the rule has found the utility
+wrong.
 
 The decision is taken at episode ends, not at updates, so a harmful utility is noticed within
 the first rollout, before the network has changed: on cart pole with an inverted utility a
@@ -38,6 +46,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+#: The first probe's episode (0-based): the guided episodes before it are what it is compared with.
+FIRST_PROBE = 3
 #: One episode in PROBE_EVERY is a probe while the utility is proven, or ahead past the budget...
 PROBE_EVERY = 50
 #: ... and one in PROBE_EVERY_UNPROVEN otherwise.
@@ -67,17 +77,18 @@ class Competence(NamedTuple):
 
 
 def start() -> Competence:
-    """A run's state before its first episode: cap 1, nothing seen, a probe due."""
+    """A run's state before its first episode: cap 1, nothing seen, the first probe due after
+    :data:`FIRST_PROBE` guided episodes (the unproven cadence counts them)."""
     zero = jnp.int32(0)
     empty = jnp.zeros(WINDOW, jnp.float32)
-    due = jnp.int32(PROBE_EVERY)
-    return Competence(jnp.float32(1.0), due, jnp.float32(0.0), empty, zero, empty, zero)
+    since = jnp.int32(PROBE_EVERY_UNPROVEN - 1 - FIRST_PROBE)
+    return Competence(jnp.float32(1.0), since, jnp.float32(0.0), empty, zero, empty, zero)
 
 
 def knobs() -> dict:
     """The rule's constants, for a stored run's configuration."""
     names = (
-        *("PROBE_EVERY", "PROBE_EVERY_UNPROVEN", "BUDGET", "PROVEN"),
+        *("FIRST_PROBE", "PROBE_EVERY", "PROBE_EVERY_UNPROVEN", "BUDGET", "PROVEN"),
         *("WINDOW", "THRESHOLD", "RATE"),
     )
     return {name.lower(): globals()[name] for name in names}
@@ -97,18 +108,25 @@ def weight(competence: Competence, scheduled: jax.Array) -> jax.Array:
     return jnp.where(probing(competence), 0.0, jnp.minimum(scheduled, competence.cap))
 
 
+def trust(competence: Competence) -> jax.Array:
+    """The weight of a step's distillation (module docstring): 0 on a probe, else the cap."""
+    return jnp.where(probing(competence), 0.0, competence.cap)
+
+
 def welch_t(a: jax.Array, a_count: jax.Array, b: jax.Array, b_count: jax.Array) -> jax.Array:
     """Welch's t of ``mean(a) - mean(b)`` over the first ``min(count, WINDOW)`` entries of each
-    ring; 0 with fewer than two of either, or where both spreads are 0 and the means equal."""
+    ring; with one ``b``, that draw's t against ``a`` (``b`` taken to have ``a``'s variance);
+    0 with fewer than two ``a`` or no ``b``, or where the spreads are 0 and the means equal."""
     n_a, n_b = jnp.minimum(a_count, WINDOW), jnp.minimum(b_count, WINDOW)
     offset = a[0]  # equal returns then differ by exactly 0 (float32 means need not agree)
     mean_a, var_a = _moments(a - offset, n_a)
     mean_b, var_b = _moments(b - offset, n_b)
+    var_b = jnp.where(n_b == 1, var_a, var_b)
     se = jnp.sqrt(var_a / jnp.maximum(n_a, 1) + var_b / jnp.maximum(n_b, 1))
     gap = mean_a - mean_b
     t = jnp.where(se > 0, gap / jnp.where(se > 0, se, 1.0), jnp.sign(gap) * jnp.inf)
     t = jnp.where(gap == 0, 0.0, t)
-    return jnp.where((n_a >= 2) & (n_b >= 2), t, 0.0)
+    return jnp.where((n_a >= 2) & (n_b >= 1), t, 0.0)
 
 
 def _moments(ring: jax.Array, n: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -109,14 +109,16 @@ class DTGuidedPPO(Method):
     ) -> Decision:
         del episode_step
         weight = self.schedule.weight(env_steps, minibatches)
+        trust = ()
         if isinstance(adaptation, competence.Competence):  # not (): a run, not a saved agent
             weight = competence.weight(adaptation, weight)  # capped, 0 on a probe episode
+            trust = competence.trust(adaptation)  # the step's distillation weight
         log_prior = self.prior.log_prob(utilities)
         if self.schedule.per_state:  # w(s) = w * decisiveness(s), kept with the prior term
             log_prior = decisiveness(log_prior) * log_prior
         guidance = guidance_term(weight, log_prior)
         stored = guidance if self.update_guidance == "stored" else log_prior
-        return Decision(fuse(actor_logits(params, obs), guidance), stored, weight)
+        return Decision(fuse(actor_logits(params, obs), guidance), stored, weight, trust)
 
     def start_adaptation(self, episode_cap):
         del episode_cap
@@ -149,6 +151,8 @@ class DTGuidedPPO(Method):
         batch = self.batch(learner, rollout, last_obs)
         if self.distillation and self.distillation_target == "collected":
             batch = batch._replace(collected=self.collected(learner, batch, env_steps, minibatches))
+        if self.distillation and self.schedule.adapts:  # the competence rule's trust, per step
+            batch = batch._replace(distillation_weight=rollout.extras)
         terms = (distillation_term(self.distillation),) if self.distillation else ()
         if self.update_guidance == "stored":
             return update(learner, batch, key, self.ppo, terms)
@@ -191,6 +195,10 @@ class AdaptiveDTGuidedPPO(DTGuidedPPO):
     label = "DT-guided PPO (adaptive)"
     colour = "darkred"
     hatch = "x"
+    #: Version 1: the first probe after three guided episodes, compared alone, and the
+    #: distillation weighed by the rule's trust (``guidance.competence``); version 0 probed
+    #: first, needed two probes and distilled every step.
+    version = 1
     summary = "DT-guided PPO whose w is also cut when guided episodes do worse than probes at w = 0"
 
     schedule: GuidanceSchedule = field(default_factory=lambda: GuidanceSchedule("adaptive"))
