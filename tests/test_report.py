@@ -10,8 +10,8 @@ import pytest
 
 from dtguided.analysis.cold_start import cold_start_figure
 from dtguided.analysis.report import build, interaction_table
-from dtguided.analysis.results import Cell, load_cells
-from dtguided.analysis.statistics import budget_means
+from dtguided.analysis.results import Cell, interaction_budget, load_cells, return_range
+from dtguided.analysis.statistics import at_steps, budget_means
 from dtguided.experiments.store import CellData, CellKey, Store
 from dtguided.studies import report_sections
 
@@ -282,6 +282,36 @@ def test_returns_at_equal_interaction_count_the_warm_starts_steps_first():
     assert [row.split(" ")[0] for row in table.rows[0][4:]] == ["1.25", "1.75"]
 
 
+def test_the_step_axis_and_the_budget_of_the_learning_runs():
+    # Runs of episodes ending at steps 4, 10, 20 (values 1, 2, 3) and, after a warm start of
+    # 5 steps, 9, 15, 25: by step 3 neither has ended one; by 9 the first's is 1 and the
+    # second's 1; by 12, 2 and 1; by 30 each keeps its last, 3.
+    values = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
+    ends = np.array([[4.0, 10.0, 20.0], [9.0, 15.0, 25.0]])
+    got = at_steps(values, ends, np.array([3.0, 9.0, 12.0, 30.0]))
+    np.testing.assert_array_equal(got, [[np.nan, 1, 2, 3], [np.nan, 1, 1, 3]])
+    short = ends.copy()
+    short[1, 2] = np.nan  # a run that lacks its last episode keeps the one before
+    np.testing.assert_array_equal(at_steps(values, short, np.array([30.0]))[:, 0], [3, 2])
+    # The budget: the shortest run's total over the methods that learn; a DT agent's shorter
+    # runs do not set it, unless no method learns.
+    lengths = np.diff(ends, prepend=0.0, axis=1)
+    learner = Cell("cartpole", None, "ppo", "paper", np.arange(2), values, values, lengths)
+    dt = replace(learner, method="dt", lengths=lengths / 10)
+    assert interaction_budget([learner, dt]) == 20.0
+    assert interaction_budget([dt]) == 2.0
+    # rliable's scores at equal interaction: within the 20 steps, the first run's episodes
+    # 1-3 (mean 2), the second's 1-2 (mean 1.5), normalised by cart pole's return range; a
+    # method whose warm start used the whole budget is left out.
+    from dtguided.analysis.report import _scores
+
+    low, high = return_range("cartpole")
+    warm = replace(learner, method="bc-dt-ppo", pretrain_steps=np.array([20.0, 20.0]))
+    scores = _scores([learner, warm], equal_interaction=True)
+    assert list(scores) == ["ppo"]
+    np.testing.assert_allclose(scores["ppo"][:, 0], (np.array([2.0, 1.5]) - low) / (high - low))
+
+
 @pytest.mark.slow
 def test_a_committed_studys_report_is_rebuilt_byte_for_byte_from_its_cells(tmp_path):
     """The DQN study's committed cells (``results/dqn/cells``) give back its committed report:
@@ -294,6 +324,16 @@ def test_a_committed_studys_report_is_rebuilt_byte_for_byte_from_its_cells(tmp_p
     shutil.copytree(study / "cells", tmp_path / "cells")
     write_report(tmp_path, extra=report_sections())
     assert (tmp_path / "report.md").read_text() == (study / "report.md").read_text()
+
+
+def test_returns_a_float32_sum_rounds_past_the_range_still_normalise():
+    from dtguided.analysis.report import checked_range
+
+    capped = np.full((2, 3), -1.00003)  # an 8x8 maze's capped episode, summed in float32
+    cell = Cell("maze", 8, "ppo", "paper", np.arange(2), capped, np.zeros_like(capped))
+    assert checked_range([cell], "maze") == ((-1.0, 1.0), "")
+    below = replace(cell, returns=np.full((2, 3), -1.01))
+    assert checked_range([below], "maze")[0] is None
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ import pandas as pd
 from dtguided.analysis.results import (
     Cell,
     as_variant,
+    interaction_budget,
     method_colours,
     method_hatch,
     method_label,
@@ -28,7 +29,7 @@ from dtguided.analysis.results import (
     variant_order,
     variants_of,
 )
-from dtguided.analysis.statistics import bootstrap_curve, bootstrap_mean, moving_mean
+from dtguided.analysis.statistics import at_steps, bootstrap_curve, bootstrap_mean, moving_mean
 
 SMOOTHING = 10  # episodes in the moving average of each run's curve (as the paper's look)
 
@@ -56,26 +57,52 @@ def _save(fig, folder: Path, name: str) -> list[Path]:
     return paths
 
 
-def _curves(ax, cells: list[Cell], title: str) -> None:
+#: Points of a curve on the environment-step axis (:func:`learning_curves`).
+STEP_POINTS = 200
+
+
+def _curves(ax, cells: list[Cell], title: str, steps: bool = False) -> None:
+    """One panel: each cell's mean return over seeds with a 95% band, smoothed over
+    :data:`SMOOTHING` episodes, against the training episode or (``steps``) the environment
+    steps used so far, a warm start's counted, up to the panel's interaction budget (a
+    curve starts once every run has ended an episode)."""
     colours = method_colours(c.method for c in cells)
+    budget = interaction_budget(cells) if steps else None
     for cell in sorted(cells, key=lambda c: method_order(c.method)):
-        mean, low, high = bootstrap_curve(moving_mean(cell.returns, SMOOTHING))
-        x = np.arange(mean.size)
+        smoothed = moving_mean(cell.returns, SMOOTHING)
+        if steps:
+            x = np.linspace(0.0, budget, STEP_POINTS + 1)[1:]
+            smoothed = at_steps(smoothed, cell.interaction(), x)
+            started = ~np.isnan(smoothed).any(axis=0)
+            x, smoothed = x[started], smoothed[:, started]
+            if not x.size:
+                continue
+        else:
+            x = np.arange(smoothed.shape[1])
+        mean, low, high = bootstrap_curve(smoothed)
         colour = colours[cell.method]
         ax.plot(x, mean, color=colour, label=method_label(cell.method), lw=1.4)
         ax.fill_between(x, low, high, color=colour, alpha=0.2, lw=0)
     ax.set_title(title)
-    ax.set_xlabel("Training episode")
+    ax.set_xlabel("Environment steps, warm start included" if steps else "Training episode")
     ax.set_ylabel("Accumulated reward")
     ax.grid(alpha=0.3)
 
 
 def learning_curves(
-    cells: list[Cell], folder: Path, problem: str, preset: str, name: str | None = None
+    cells: list[Cell],
+    folder: Path,
+    problem: str,
+    preset: str,
+    name: str | None = None,
+    steps: bool = False,
 ) -> list[Path]:
     """Figs. 2 and 3: ``curves-{problem}-{preset}`` (or ``name``), one panel per variant of
-    the problem."""
+    the problem; ``steps``: against the environment steps (``steps-{problem}-{preset}``),
+    for the cells that hold episode lengths."""
     cells = select(cells, problem, preset)
+    if steps:
+        cells = [c for c in cells if c.lengths is not None]
     if not cells:
         return []
     variants = variants_of(cells)
@@ -85,7 +112,7 @@ def learning_curves(
     fig, axes = _pyplot().subplots(rows, cols, figsize=size, squeeze=False)
     for ax, variant in zip(axes.flat, variants, strict=False):
         panel = [c for c in cells if c.variant == variant]
-        _curves(ax, panel, variant_label(problem, variant))
+        _curves(ax, panel, variant_label(problem, variant), steps)
     for ax in axes.flat[len(variants) :]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=8)
@@ -95,7 +122,8 @@ def learning_curves(
         "episodes, 95% bootstrap band"
     )
     fig.tight_layout()
-    return _save(fig, folder, name or f"curves-{problem}-{preset}")
+    default = f"{'steps' if steps else 'curves'}-{problem}-{preset}"
+    return _save(fig, folder, name or default)
 
 
 def _grouped_bars(ax, table: Bars, variants: list[int | None], axis: str) -> None:

@@ -34,6 +34,7 @@ from dtguided.analysis.results import (
     as_variant,
     cell_name,
     find,
+    interaction_budget,
     load_cells,
     method_baseline,
     method_label,
@@ -86,6 +87,12 @@ class Section:
     figures: list[Path] = field(default_factory=list)
 
 
+#: How far, as a share of the range's span, stored returns may leave the declared range: a
+#: return is a float32 sum of an episode's rewards, whose rounding grows with its length (an
+#: 8x8 maze's capped episode, -1 in exact arithmetic, sums to -1.00003).
+RANGE_SLACK = 1e-4
+
+
 def checked_range(cells: list[Cell], problem: str) -> tuple[tuple[float, float] | None, str]:
     """The problem's declared return range, and None with the reason where it cannot be used
     to normalise: the problem is not registered here, or its stored returns leave the range
@@ -98,7 +105,7 @@ def checked_range(cells: list[Cell], problem: str) -> tuple[tuple[float, float] 
         return None, "some of its stored returns are not finite"
     low = min(float(r.min()) for r in returns) if returns else bounds[0]
     high = max(float(r.max()) for r in returns) if returns else bounds[1]
-    slack = 1e-6 * (bounds[1] - bounds[0])
+    slack = RANGE_SLACK * (bounds[1] - bounds[0])
     if low < bounds[0] - slack or high > bounds[1] + slack:
         return None, (
             f"its stored returns reach [{low:g}, {high:g}], outside its declared return range "
@@ -257,8 +264,9 @@ INTERACTION_SHARES = (0.25, 0.5, 1.0)
 
 def interaction_budgets(cells: list[Cell]) -> list[int]:
     """The environment steps at which :func:`interaction_table` compares the cells' returns:
-    :data:`INTERACTION_SHARES` of the shortest run's total, rounded down to two digits."""
-    shortest = min(float(np.min(np.nan_to_num(c.interaction()).max(axis=1))) for c in cells)
+    :data:`INTERACTION_SHARES` of :func:`interaction_budget` (the shortest learning run's
+    total), rounded down to two digits."""
+    shortest = interaction_budget(cells)
     return [_two_digits(share * shortest) for share in INTERACTION_SHARES]
 
 
@@ -296,8 +304,9 @@ def interaction_table(cells: list[Cell], problem: str, preset: str) -> Table | N
         "Returns at equal interaction: each run's mean return over the episodes that ended "
         "within the first N environment steps, counting first the steps its warm start used "
         "before its first episode (the third column: the median over runs), mean over seeds "
-        "[95% CI]; N a quarter, a half and all of the shortest run's total steps; '-' where a "
-        "run has no episode by then (its warm start used them)."
+        "[95% CI]; N a quarter, a half and all of the total steps of the shortest run of a "
+        "method that learns; '-' where a run has no episode by then (its warm start used "
+        "them)."
     )
     return Table(header, rows, caption)
 
@@ -380,15 +389,33 @@ def _estimates(scores, func):
         return rly.get_interval_estimates(scores, func, reps=RLIABLE_REPS)
 
 
-def _scores(cells: list[Cell]) -> dict[str, np.ndarray]:
+def _scores(cells: list[Cell], equal_interaction: bool = False) -> dict[str, np.ndarray]:
     """Per method that ran on every task (problem variant) with the same number of runs, its
-    ``[runs, tasks]`` normalised scores; cells of one preset."""
+    ``[runs, tasks]`` normalised scores (each run's mean over all its training episodes, or,
+    ``equal_interaction``, over those that ended within the task's
+    :func:`~dtguided.analysis.results.interaction_budget`, its warm start's steps counted:
+    a method with a run that has no episode by then is left out); cells of one preset."""
     tasks = list(dict.fromkeys((c.problem, c.variant) for c in cells))
     by_key = {(c.method, c.problem, c.variant): c for c in cells}
+    budgets = {}
+    if equal_interaction:
+        for task in tasks:
+            timed = [c for c in cells if (c.problem, c.variant) == task and c.lengths is not None]
+            budgets[task] = interaction_budget(timed) if timed else None
     scores = {}
     for method in _methods(cells):
-        runs = [by_key[(method, *t)].normalised().mean(1) for t in tasks if (method, *t) in by_key]
-        if len(runs) == len(tasks) and len({r.size for r in runs}) == 1:
+        runs = []
+        for task in tasks:
+            cell = by_key.get((method, *task))
+            if cell is None or (equal_interaction and (cell.lengths is None or not budgets[task])):
+                break
+            score = cell.normalised()
+            if equal_interaction:
+                runs.append(budget_means(score, cell.interaction(), budgets[task]))
+            else:
+                runs.append(score.mean(1))
+        complete = len(runs) == len(tasks) and not any(np.isnan(r).any() for r in runs)
+        if complete and len({r.size for r in runs}) == 1:
             scores[method] = np.stack(runs, 1)
     return scores
 
@@ -400,10 +427,10 @@ def _iqm_and_gap(scores: np.ndarray) -> np.ndarray:
     return np.array([interquartile_mean(scores), metrics.aggregate_optimality_gap(scores)])
 
 
-def _rliable_tables(cells: list[Cell], label: str) -> list[Table]:
+def _rliable_tables(cells: list[Cell], label: str, equal_interaction: bool = False) -> list[Table]:
     """IQM per method, and P(TREATMENT > X) for every other method, over the tasks of
-    ``cells`` (one problem's, or all problems')."""
-    scores = _scores(cells)
+    ``cells`` (one problem's, or all problems'), on the scores of :func:`_scores`."""
+    scores = _scores(cells, equal_interaction)
     if not scores:
         return []
     point, interval = _estimates(scores, _iqm_and_gap)
@@ -442,16 +469,36 @@ def _profile_figure(cells: list[Cell], folder: Path, preset: str) -> list[Path]:
     return [p for p in paths if p.suffix == ".png"]
 
 
-def _rliable_section(cells: list[Cell], preset: str, folder: Path) -> Section | None:
+def rliable_section(
+    cells: list[Cell], preset: str, folder: Path, equal_interaction: bool = False
+) -> Section | None:
+    """rliable's aggregates per problem and over all problems (and, on the episode axis, the
+    performance profiles); ``equal_interaction``: of each run's returns within the
+    environment steps every learning run of its task reached, its warm start's counted."""
     cells = [c for c in cells if c.preset == preset]
     if not cells:
         return None
-    section = Section(f"Aggregate statistics with rliable ({preset})")
+    if equal_interaction:
+        section = Section(f"Aggregate statistics with rliable at equal interaction ({preset})")
+        scored = (
+            "its mean return over the training episodes that ended within the task's budget of "
+            "environment steps (the total of the shortest run of a method that learns, with "
+            "the steps its warm start used before its first episode counted: cloning data, "
+            "pretraining, expert episodes), normalised to [0, 1] by the problem's worst and "
+            "best possible returns; a method with a run that has no episode within the budget, "
+            "or that stops before it (the DT agent's runs, shorter than a learner's), is left "
+            "out of that problem"
+        )
+    else:
+        section = Section(f"Aggregate statistics with rliable ({preset})")
+        scored = (
+            "its mean return over all training episodes, normalised to [0, 1] by the "
+            "problem's worst and best possible returns"
+        )
     section.text.append(
-        "Score of a run: its mean return over all training episodes, normalised to [0, 1] by "
-        "the problem's worst and best possible returns. Tasks: a problem's variants (a problem "
-        "without variants is one task). IQM and probability of improvement with 95% "
-        f"stratified-bootstrap CIs ({RLIABLE_REPS} resamples)."
+        f"Score of a run: {scored}. Tasks: a problem's variants (a problem without variants is "
+        "one task). IQM and probability of improvement with 95% stratified-bootstrap CIs "
+        f"({RLIABLE_REPS} resamples)."
     )
     loaded = []
     for problem in problems_of(cells):
@@ -463,14 +510,15 @@ def _rliable_section(cells: list[Cell], preset: str, folder: Path) -> Section | 
         else:
             chosen = select(cells, problem, preset)
             loaded += chosen
-            section.tables += _rliable_tables(chosen, problem_label(problem))
+            section.tables += _rliable_tables(chosen, problem_label(problem), equal_interaction)
     if len({c.problem for c in loaded}) > 1:
         section.text.append(
             "All problems: every task of every problem above, for the methods that ran on all "
             "of them with the same number of runs."
         )
-        section.tables += _rliable_tables(loaded, "All problems")
-        section.figures += _profile_figure(loaded, folder, preset)
+        section.tables += _rliable_tables(loaded, "All problems", equal_interaction)
+        if not equal_interaction:
+            section.figures += _profile_figure(loaded, folder, preset)
         if section.figures:
             section.text.append(
                 "Figure: performance profiles over all problems' tasks (the share of runs "
@@ -589,7 +637,7 @@ def build(store: Store, folder: Path, extra: Sequence[SectionsOf] = ()) -> list[
         sections += [_problem_section(cells, cell_table, p, preset, folder) for p in problems]
         for sections_of in extra:
             sections += sections_of(cells, evaluations, preset, folder)
-        aggregates = _rliable_section(cells, preset, folder)
+        aggregates = rliable_section(cells, preset, folder)
         sections += [aggregates] if aggregates is not None else []
     cold = _cold_start_section(cells, cell_table, folder)
     sections += [cold] if cold is not None else []

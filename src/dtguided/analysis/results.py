@@ -57,6 +57,13 @@ def _method(name: str) -> type[Method] | None:
         return None
 
 
+def method_learns(name: str) -> bool:
+    """Whether the method learns (a DT agent's runs do not); an unregistered one counts as
+    learning."""
+    method = _method(name)
+    return method is None or method.learns
+
+
 def method_label(name: str) -> str:
     """The method's legend label (an arm's: its base's, with the arm: ``DT-guided PPO
     [current]``); its name where it is not registered here."""
@@ -276,6 +283,14 @@ def load_cells(store: Store) -> list[Cell]:
     cells = [cell_from(key, store.cell_episodes(*key)) for key in store.cell_keys()]
     cells.sort(key=_sort_key)
     return cells
+
+
+def interaction_budget(cells: list[Cell]) -> float:
+    """The environment steps every run of ``cells`` reaches: the shortest run's total (its
+    warm start's steps counted), over the cells of methods that learn (how long a DT agent's
+    runs are says nothing of what a learner gets), over every cell where none learns."""
+    learning = [c for c in cells if method_learns(c.method)] or cells
+    return min(float(np.min(np.nan_to_num(c.interaction()).max(axis=1))) for c in learning)
 
 
 def select(cells: list[Cell], problem: str, preset: str) -> list[Cell]:

@@ -56,6 +56,19 @@ def budget_means(returns: np.ndarray, ends: np.ndarray, budget: float) -> np.nda
     return np.where(reached & (count > 0), means, np.nan)
 
 
+def at_steps(values: np.ndarray, ends: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """``[runs, len(steps)]``: each run's value of the last episode that had ended by each of
+    ``steps`` environment steps (``values`` and ``ends`` ``[runs, E]``, ``ends`` increasing
+    along a run, NaN past its last episode); NaN where a run had ended no episode yet."""
+    out = np.full((values.shape[0], len(steps)), np.nan)
+    for run in range(values.shape[0]):
+        known = ~np.isnan(ends[run])
+        last = np.searchsorted(ends[run][known], steps, side="right") - 1
+        ended = last >= 0
+        out[run, ended] = values[run][known][last[ended]]
+    return out
+
+
 def phase_means(returns: np.ndarray, window: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """Per-run mean return over the first and the last ``window`` episodes (``[runs, E]``)."""
     window = min(window, returns.shape[1])

@@ -3,7 +3,8 @@ study's (``results/injection/README.md``)."""
 
 from __future__ import annotations
 
-from dtguided.analysis.report import Section, interaction_table, problems_of
+from dtguided.analysis import figures
+from dtguided.analysis.report import Section, interaction_table, problems_of, rliable_section
 from dtguided.experiments.grid import PAPER_PROBLEMS, default_problems
 from dtguided.problems.problem import SEPARATOR
 from dtguided.studies.beyond import beyond_cells
@@ -35,20 +36,30 @@ class InjectionStudy(Study):
         return METHODS
 
     def sections(self, cells, evaluations, preset, folder):
-        """Returns at equal interaction, per problem where an injection method ran: the
-        episode axis leaves out a warm start's steps, which flatters the warm starts."""
-        del evaluations, folder
-        ours = [
-            c
-            for c in cells
-            if c.preset == preset and c.method in ALTERNATIVES and SEPARATOR not in c.problem
-        ]
+        """At equal interaction, per problem where an injection method ran: returns within
+        shares of the step budget, the curves against environment steps, and rliable's
+        aggregates on that axis. The episode axis leaves out a warm start's steps, which
+        flatters the warm starts."""
+        del evaluations
+        true_utility = [c for c in cells if c.preset == preset and SEPARATOR not in c.problem]
+        ours = [c for c in true_utility if c.method in ALTERNATIVES]
         section = Section(f"Returns at equal interaction ({preset})")
         for problem in problems_of(ours):
             table = interaction_table(cells, problem, preset)
             if table is not None:
                 section.tables.append(table)
-        return [section] if section.tables else []
+            paths = figures.learning_curves(cells, folder, problem, preset, steps=True)
+            section.figures += [path for path in paths if path.suffix == ".png"]
+        if section.figures:
+            section.text.append(
+                "Figures: the learning curves against the environment steps used, a warm "
+                "start's counted before its first episode, up to the steps every learning "
+                "run of the panel reached (a curve starts once every run has ended an episode)."
+            )
+        studied = [c for c in true_utility if c.problem in problems_of(ours)]
+        aggregates = rliable_section(studied, preset, folder, equal_interaction=True)
+        sections = [section] if section.tables else []
+        return sections + ([aggregates] if aggregates is not None and aggregates.tables else [])
 
 
 register_study(InjectionStudy())
