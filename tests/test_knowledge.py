@@ -76,14 +76,13 @@ def test_a_near_uniform_prior_is_named_before_training_and_a_decisive_one_is_not
     assert notices("maze", (8,), "ppo") == []  # a method without a prior
 
 
-def test_the_sb3_guide_warns_once_about_a_near_uniform_prior():
+def test_the_sb3_heuristic_warns_once_about_a_near_uniform_prior():
     pytest.importorskip("stable_baselines3")
-    from dtguided.guidance.schedules import linear
-    from dtguided.integrations.sb3 import Guide
+    from dtguided.integrations.sb3 import Heuristic
 
-    guide = Guide(lambda obs: np.tile([0.125, 0.0, 0.0, 0.0], (len(obs), 1)), Prior(), linear(10))
+    heuristic = Heuristic(lambda obs: np.tile([0.125, 0.0, 0.0, 0.0], (len(obs), 1)))
     with pytest.warns(UserWarning, match="close to uniform"):
-        guide.log_prior(np.zeros((2, 3)), 4)
+        heuristic.log_prior(np.zeros((2, 3)), 4)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        guide.log_prior(np.zeros((2, 3)), 4)
+        heuristic.log_prior(np.zeros((2, 3)), 4)

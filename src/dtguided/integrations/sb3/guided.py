@@ -1,7 +1,7 @@
-"""DT-guided PPO (and DQN) for any discrete-action Gymnasium environment, on Stable-Baselines3.
+"""DT-guided PPO for any discrete-action Gymnasium environment, on Stable-Baselines3.
 
-``DTGuidedPPO("MlpPolicy", env, utility=u, temperature=0.5, guidance=linear(10_000))`` is SB3's
-own PPO with two pieces swapped in:
+``DTGuidedPPO("MlpPolicy", env, utility=heuristic, guidance=linear(10_000))`` is SB3's own
+PPO with two pieces swapped in:
 
 - :class:`DTGuidedPolicy` adds ``w * log p_DT(s)`` to the actor's logits. When it acts (rollout
   collection, ``predict``) it evaluates the utility on the whole batch of observations at once,
@@ -17,76 +17,41 @@ own PPO with two pieces swapped in:
   "collected"``, the default) or the fused policy rebuilt at each minibatch (``"fused"``)
   (``docs/method.md``).
 
-:class:`DTGuidedDQN` is SB3's DQN whose exploratory actions follow ``w * p_DT + (1 - w) *
-uniform``.
-
-The utility is a NumPy or JAX function of a batch of observations ``[B, obs_dim] ->
-[B, num_actions]``; :func:`batched` adapts dtguided's per-observation utilities.
-Needs the optional extra ``dtguided[sb3]`` (install ``torch==2.13.0`` first on CPU machines).
+The utility is a :class:`~dtguided.integrations.sb3.heuristic.Heuristic` (or a bare batch
+function ``[B, ...] -> [B, num_actions]`` with ``temperature`` and ``prior``).
 """
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Callable, Generator
+from collections.abc import Generator
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import DQN, PPO
+from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from dtguided.algos.ppo import DISTILLATION_TARGETS
 from dtguided.guidance.fusion import fuse, guidance_term
-from dtguided.guidance.priors import Prior, near_uniform_notice
 from dtguided.guidance.schedules import GuidanceSchedule, linear
-from dtguided.guidance.utilities import Utility
+from dtguided.integrations.sb3.heuristic import BatchUtility, Heuristic, as_heuristic
 
-BatchUtility = Callable[[np.ndarray], Any]
 #: The observation spaces whose batch is one array, as a utility takes it.
 _OBSERVATIONS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
 
 
-class batched:
-    """A dtguided :class:`Utility` (one observation) as a batch function, for SB3.
-
-    Utilities whose belief is learned from experience are refused: SB3's collection has no
-    place to carry it. A fixed belief (such as the known-walls maze table) is built once.
-    """
-
-    def __init__(self, utility: Utility, env_params: Any = None):
-        if utility.per_run is not None:
-            raise ValueError(
-                f"utility {utility.name!r} draws per run (a corruption): the SB3 integration "
-                "has no run seed for it; corrupt the utility in your own function instead"
-            )
-        if utility.learns:
-            raise ValueError(
-                f"utility {utility.name!r} learns a belief; the SB3 integration takes "
-                "utilities without a learned belief only"
-            )
-        self.utility, self.env_params, self._fn = utility, env_params, None
-        self.__name__ = utility.name
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        if self._fn is None:
-            belief = self.utility.init(self.env_params)
-            self._fn = jax.jit(jax.vmap(lambda o: self.utility(belief, o, self.env_params)))
-        return np.asarray(self._fn(jnp.asarray(obs)))
-
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "_fn": None}  # a jitted function does not pickle
+def check_schedule(schedule: GuidanceSchedule) -> None:
+    """Refuse the schedules of the JAX engine only (per-state and adaptive weights)."""
+    if schedule.per_state or schedule.adapts:
+        raise ValueError(f"schedule {schedule.kind!r} is the JAX engine's only (dtguided train)")
 
 
 @dataclass
 class Guide:
-    """Utility, prior and schedule: the guidance term for a batch of observations.
+    """Heuristic and schedule: the guidance term for a batch of observations.
 
     ``update_guidance`` as DT-guided PPO's in the JAX engine: ``stored`` keeps ``w * log p_DT``
     as collected; ``current`` (the authors' code) keeps ``log p_DT`` and weighs it at training
@@ -94,18 +59,14 @@ class Guide:
     ``distillation`` weighs the pull of the network toward ``distillation_target``.
     """
 
-    utility: BatchUtility
-    prior: Prior
+    heuristic: Heuristic
     schedule: GuidanceSchedule
     update_guidance: str = "stored"
     distillation: float = 0.3
     distillation_target: str = "collected"
 
     def __post_init__(self) -> None:
-        if self.schedule.per_state or self.schedule.adapts:
-            raise ValueError(
-                f"schedule {self.schedule.kind!r} is the JAX engine's only (dtguided train)"
-            )
+        check_schedule(self.schedule)
         if self.update_guidance not in ("stored", "current"):
             raise ValueError(
                 f"update_guidance {self.update_guidance!r} is not available with SB3; "
@@ -118,40 +79,23 @@ class Guide:
                 f"unknown distillation_target {self.distillation_target!r}; "
                 "expected collected or fused"
             )
-        self._log_prob: Any = None
-        self._checked = False  # p_DT's sharpness, warned about on the first observations
         self.entropies: list[float] = []  # p_DT's mean entropy per acting call, for the logger
 
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "_log_prob": None}  # a jitted function does not pickle
-
     def __setstate__(self, state: dict) -> None:
-        """A guide saved before the warning and the logger's entropy were kept loads too."""
-        self.__dict__.update({"_checked": True, "entropies": [], **state})
+        """A guide saved before the heuristic object (its utility and prior apart) loads too."""
+        if "heuristic" not in state:
+            prior = state.pop("prior")
+            state["heuristic"] = Heuristic(state.pop("utility"), prior.temperature, prior.kind)
+            state["heuristic"]._checked = True
+        state = {k: v for k, v in state.items() if k not in ("_log_prob", "_checked")}
+        self.__dict__.update({"entropies": [], **state})
 
     def weight(self, env_steps: int, minibatches: int) -> float:
         return float(self.schedule.weight(env_steps, minibatches))
 
     def log_prior(self, obs: np.ndarray, num_actions: int) -> np.ndarray:
         """``log p_DT`` of ``obs [B, ...]``, float32 ``[B, num_actions]`` (the utility checked)."""
-        u = np.asarray(self.utility(obs), dtype=np.float32)
-        name = getattr(self.utility, "__name__", repr(self.utility))
-        if u.shape != (obs.shape[0], num_actions):
-            raise ValueError(
-                f"utility {name!r} returned shape {u.shape} for {obs.shape[0]} observations; "
-                f"expected ({obs.shape[0]}, {num_actions})"
-            )
-        if not np.all(np.isfinite(u)):
-            bad = obs[~np.all(np.isfinite(u), axis=-1)][0]
-            raise ValueError(f"utility {name!r} returned non-finite values on observation {bad}")
-        if not self._checked:
-            self._checked = True
-            notice = near_uniform_notice(self.prior, u, f"utility {name!r}")
-            if notice is not None:
-                warnings.warn(notice, UserWarning, stacklevel=2)
-        if self._log_prob is None:
-            self._log_prob = jax.jit(self.prior.log_prob)
-        return np.asarray(self._log_prob(u), dtype=np.float32)
+        return self.heuristic.log_prior(obs, num_actions)
 
     def terms(
         self,
@@ -198,6 +142,11 @@ class _WithLoss(th.autograd.Function):
     @staticmethod
     def backward(ctx, grad: th.Tensor):
         return grad, th.ones((), dtype=grad.dtype, device=grad.device)
+
+
+def with_loss(carrier: th.Tensor, extra: th.Tensor) -> th.Tensor:
+    """``carrier``, whose backward pass adds ``extra`` to the loss (:class:`_WithLoss`)."""
+    return _WithLoss.apply(carrier, extra)
 
 
 class DTGuidedPolicy(ActorCriticPolicy):
@@ -277,7 +226,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
         else:  # rebuilt (raw observations have no collected policy but the one acting now)
             target = th.log_softmax(fuse(net, guidance), dim=-1)
         kl = distillation_loss(net, target)
-        return _WithLoss.apply(log_prob, self.guide.distillation * kl)
+        return with_loss(log_prob, self.guide.distillation * kl)
 
     def forward(self, obs: th.Tensor, deterministic: bool = False):
         guidance = self._acting_term(obs, rollout=True)
@@ -362,25 +311,9 @@ class GuidedRolloutBuffer(RolloutBuffer):
         return GuidedSamples(*samples, *map(self.to_torch, extra))
 
 
-class EpisodeReturns(BaseCallback):
-    """Record each finished episode's return (undiscounted); stop after ``episodes`` if given.
-
-    Counted from the ``episode`` entry that SB3's ``Monitor`` wrapper adds to ``info``.
-    """
-
-    def __init__(self, episodes: int | None = None):
-        super().__init__()
-        self.episodes, self.returns = episodes, []
-
-    def _on_step(self) -> bool:
-        for info in self.locals["infos"]:
-            if "episode" in info:
-                self.returns.append(float(info["episode"]["r"]))
-        return self.episodes is None or len(self.returns) < self.episodes
-
-
 class DTGuidedPPO(PPO):
-    """SB3's PPO with DT guidance; every other argument is PPO's own."""
+    """SB3's PPO with DT guidance; every other argument is PPO's own. ``utility``: a
+    :class:`Heuristic`, or a batch function with ``temperature`` and ``prior``."""
 
     policy_aliases = {"MlpPolicy": DTGuidedPolicy}  # noqa: RUF012 (SB3's class attribute)
 
@@ -388,7 +321,7 @@ class DTGuidedPPO(PPO):
         self,
         policy: str | type[DTGuidedPolicy],
         env: Any,
-        utility: BatchUtility | None = None,
+        utility: Heuristic | BatchUtility | None = None,
         temperature: float = 0.5,
         guidance: GuidanceSchedule | None = None,
         prior: str = "softmax",
@@ -402,8 +335,7 @@ class DTGuidedPPO(PPO):
             None
             if utility is None
             else Guide(
-                utility,
-                Prior(prior, temperature),
+                as_heuristic(utility, temperature, prior),
                 guidance or linear(10_000),
                 update_guidance,
                 distillation,
@@ -468,75 +400,3 @@ class DTGuidedPPO(PPO):
         if self.guide is None:
             return 0.0
         return self.guide.weight(self.num_timesteps, self.guide_minibatches)
-
-
-class DTGuidedDQN(DQN):
-    """SB3's DQN whose exploratory actions, the warm-up's and epsilon's, are drawn from
-    ``w * p_DT + (1 - w) * uniform`` (the JAX engine's ``epsilon`` fusion, ``docs/dqn.md``);
-    its greedy actions, its TD targets and every other argument are DQN's own. Saving and
-    loading are SB3's without the utility: pass it again after ``load``."""
-
-    def __init__(
-        self,
-        policy: Any,
-        env: Any,
-        utility: BatchUtility,
-        temperature: float = 0.5,
-        guidance: GuidanceSchedule | None = None,
-        prior: str = "softmax",
-        **kwargs: Any,
-    ):
-        self.guide = Guide(utility, Prior(prior, temperature), guidance or linear(10_000))
-        super().__init__(policy, env, **kwargs)
-
-    @property
-    def guidance_weight(self) -> float:
-        """w at the current step."""
-        return self.guide.weight(self.num_timesteps, 0)
-
-    def exploration_probabilities(self, obs: np.ndarray) -> np.ndarray:
-        """``w * p_DT + (1 - w) * uniform`` of a batch of observations ``[B, num_actions]``."""
-        actions = int(self.action_space.n)
-        p_dt = np.exp(self.guide.log_prior(obs, actions)).astype(np.float64)
-        p_dt /= p_dt.sum(axis=-1, keepdims=True)
-        weight = self.guidance_weight
-        return weight * p_dt + (1.0 - weight) / actions
-
-    def _explore(self, obs: np.ndarray) -> np.ndarray:
-        rng = self.action_space.np_random
-        probs = self.exploration_probabilities(obs)
-        return np.array([rng.choice(len(p), p=p) for p in probs])
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=False):
-        if not deterministic and np.random.rand() < self.exploration_rate:
-            vectorized = self.policy.is_vectorized_observation(observation)
-            batch = observation if vectorized else np.asarray(observation)[None]
-            actions = self._explore(np.asarray(batch))
-            return (actions if vectorized else actions[0]), state
-        return self.policy.predict(observation, state, episode_start, deterministic)
-
-    def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
-        if self.num_timesteps < learning_starts:  # the warm-up: the DT agent's steps
-            action = self._explore(np.asarray(self._last_obs))
-            return action, action
-        return super()._sample_action(learning_starts, action_noise, n_envs)
-
-
-def sb3_dqn_arguments(config: Any, total_steps: int) -> dict:
-    """SB3 DQN's keyword arguments for the engine's ``DQNConfig``: the same settings, its
-    exploration fraction of ``total_steps`` (what ``learn`` is given) ending where the
-    engine's ``exploration_steps`` do."""
-    return {
-        "learning_rate": config.learning_rate,
-        "batch_size": config.batch_size,
-        "buffer_size": config.buffer_size,
-        "learning_starts": config.learning_starts,
-        "gamma": config.gamma,
-        "target_update_interval": config.target_update_interval,
-        "train_freq": config.train_freq,
-        "gradient_steps": config.gradient_steps,
-        "exploration_fraction": min(config.exploration_steps / total_steps, 1.0),
-        "exploration_final_eps": config.exploration_final_eps,
-        "max_grad_norm": config.max_grad_norm,
-        "policy_kwargs": {"net_arch": list(config.hidden)},
-    }
