@@ -342,16 +342,16 @@ def test_pbrs_leaves_the_optimal_policy_of_a_small_maze_unchanged():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", INJECTION)
-def test_every_method_trains_on_cart_pole_and_a_maze(name):
-    for problem_name, variant in (("cartpole", None), ("maze", 3)):
-        problem = get_problem(problem_name)
-        try:
-            method = configure(name, problem)
-        except ValueError as error:
-            assert name == "mask-ppo" and problem_name == "cartpole", error
-            continue
-        result = train(problem.runs(method, (0, 1), 3, (variant,)))
-        assert result.returns.shape == (2, 3) and np.all(np.isfinite(result.returns))
+def test_every_method_trains_on_a_maze(name):
+    """The 3x3 maze, where every method applies (mask-ppo needs impossible actions): one
+    program each, the suite's most costly part being their compiles; cart pole's refusal of
+    mask-ppo is checked without training."""
+    maze = get_problem("maze")
+    result = train(maze.runs(configure(name, maze), (0, 1), 3, (3,)))
+    assert result.returns.shape == (2, 3) and np.all(np.isfinite(result.returns))
+    if name == "mask-ppo":
+        with pytest.raises(ValueError, match="mask-ppo needs a utility that marks impossible"):
+            configure(name, get_problem("cartpole"))
 
 
 def test_masking_is_refused_where_the_utility_marks_nothing_impossible():
