@@ -237,3 +237,33 @@ def test_every_method_trains_on_frozen_lake_and_round_trips_with_its_heuristic(t
     if method in ("kl", "masked-dqn"):  # the heuristic travels with the model
         kept = loaded.heuristic
         np.testing.assert_array_equal(kept.possible(states, 4), heuristic.possible(states, 4))
+
+
+@pytest.mark.slow
+def test_every_method_but_masking_trains_on_cart_pole():
+    """Cart pole's utility marks nothing impossible: every other method trains on it, from
+    dtguided's own utility and the problem's declared reward range."""
+    import dtguided  # noqa: F401 (registers dtguided/CartPole-v0)
+    from dtguided.problems import cartpole_utility, get_problem
+
+    heuristic = Heuristic.from_utility(cartpole_utility)
+    rewards = get_problem("cartpole").reward_range
+
+    def cart() -> gym.Env:
+        return Monitor(gym.make("dtguided/CartPole-v0"))
+
+    small = {"n_steps": 128, "batch_size": 64, "seed": 0}
+    models = [
+        DTGuidedPPO("MlpPolicy", cart(), utility=heuristic, **small),
+        KLPPO("MlpPolicy", cart(), heuristic, **small),
+        PPO("MlpPolicy", JumpStart(cart(), heuristic), **small),
+        PPO("MlpPolicy", PBRSReward(cart(), heuristic, rewards, 0.99), **small),
+        HuRLPPO("MlpPolicy", cart, heuristic, rewards, **small),
+    ]
+    cloned = PPO("MlpPolicy", cart(), **small)
+    assert clone_heuristic(cloned, heuristic, demo_steps=256, bc_steps=50) == 256
+    with pytest.raises(ValueError, match="declares no impossible: masking"):
+        MaskedDQN("MlpPolicy", cart(), heuristic)
+    for model in [*models, cloned]:
+        model.learn(256)
+        assert model.num_timesteps >= 256

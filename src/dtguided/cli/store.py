@@ -161,7 +161,7 @@ def _warn_stale(folder: Path, stale: dict) -> None:
 def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dtguided.experiments.output import check_output_dir
     from dtguided.experiments.provenance import stale_in
-    from dtguided.experiments.store import Store, StoreError
+    from dtguided.experiments.store import CELLS_NAME, Store, StoreError
 
     try:
         check_output_dir(args.dir)
@@ -175,7 +175,7 @@ def _export(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.format != "archive":
         print(f"wrote {path}")
         return 0
-    cells = args.dir / "cells"
+    cells = args.dir / CELLS_NAME
     print(f"wrote {len(done.written)} cell(s) in {cells} ({len(done.kept)} already there)")
     if done.refused:
         print(
