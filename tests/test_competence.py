@@ -119,6 +119,8 @@ def test_welchs_t_degenerate_cases_and_the_ring():
     assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(0))) == 0.0  # no probe
     alone = (4.5 - 5.0) / np.sqrt(np.var(np.arange(1, 9), ddof=1) * (1 / 8 + 1))
     assert float(welch_t(ring, jnp.int32(8), one, jnp.int32(1))) == pytest.approx(alone)
+    # Guided returns all equal (a maze's capped episodes): one probe that differs decides.
+    assert float(welch_t(jnp.full(WINDOW, 2.0), jnp.int32(3), one, jnp.int32(1))) == -np.inf
     flat, low = jnp.full(WINDOW, 2.0), jnp.full(WINDOW, 1.0)
     assert float(welch_t(flat, jnp.int32(3), flat, jnp.int32(3))) == 0.0  # no spread, no gap
     capped = jnp.full(WINDOW, -0.9999937)  # an 8x8 maze's capped episode, in float32
@@ -181,3 +183,24 @@ def test_a_good_utility_keeps_its_weight_and_an_inverted_one_loses_it():
     ratio = bad.guidance_weights[:, 99] / scheduled[:, 99]
     assert np.sum(ratio < 0.5) >= 7, ratio
     assert good.returns[~probes].mean() > bad.returns.mean() + 20
+
+
+def test_the_adaptive_method_records_each_steps_trust_for_its_distillation():
+    """DT-guided PPO (adaptive) keeps the rule's trust with each step (``Decision.extras``,
+    the rollout's per-step distillation weight): 0 on a probe, the cap on a guided step."""
+    from dtguided.algos import configure
+    from dtguided.algos.networks import init_actor_critic
+    from dtguided.problems import get_problem
+
+    method = configure("dt-ppo-adaptive", get_problem("cartpole"), "paper")
+    params = jax.tree.map(jnp.asarray, init_actor_critic(0, 4, 2, method.ppo.hidden))
+    u = jnp.array([0.3, -0.3])
+
+    def trust(state):
+        decision = method.decide(params, jnp.zeros(4), u, 0, 0, 0, state)
+        return float(decision.extras)
+
+    cut = start()._replace(cap=jnp.float32(0.3))
+    assert trust(cut) == pytest.approx(0.3)
+    assert trust(cut._replace(since_probe=jnp.int32(3))) == 0.0  # a probe's step
+    assert method.distillation > 0

@@ -285,14 +285,15 @@ def test_returns_at_equal_interaction_count_the_warm_starts_steps_first():
 def test_the_step_axis_and_the_budget_of_the_learning_runs():
     # Runs of episodes ending at steps 4, 10, 20 (values 1, 2, 3) and, after a warm start of
     # 5 steps, 9, 15, 25: by step 3 neither has ended one; by 9 the first's is 1 and the
-    # second's 1; by 12, 2 and 1; by 30 each keeps its last, 3.
+    # second's 1; by 12, 2 and 1; by 22 the first has stopped (NaN), the second holds 2; by
+    # 25 the second's last, 3.
     values = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
     ends = np.array([[4.0, 10.0, 20.0], [9.0, 15.0, 25.0]])
-    got = at_steps(values, ends, np.array([3.0, 9.0, 12.0, 30.0]))
-    np.testing.assert_array_equal(got, [[np.nan, 1, 2, 3], [np.nan, 1, 1, 3]])
+    got = at_steps(values, ends, np.array([3.0, 9.0, 12.0, 22.0, 25.0]))
+    np.testing.assert_array_equal(got, [[np.nan, 1, 2, np.nan, np.nan], [np.nan, 1, 1, 2, 3]])
     short = ends.copy()
-    short[1, 2] = np.nan  # a run that lacks its last episode keeps the one before
-    np.testing.assert_array_equal(at_steps(values, short, np.array([30.0]))[:, 0], [3, 2])
+    short[1, 2] = np.nan  # a run that lacks its last episode ends with the one before
+    np.testing.assert_array_equal(at_steps(values, short, np.array([15.0, 16.0]))[1], [2, np.nan])
     # The budget: the shortest run's total over the methods that learn; a DT agent's shorter
     # runs do not set it, unless no method learns.
     lengths = np.diff(ends, prepend=0.0, axis=1)

@@ -17,16 +17,18 @@ from stable_baselines3.common.monitor import Monitor
 
 from dtguided.integrations.sb3 import (
     KLPPO,
+    DTGuidedDQN,
     DTGuidedPPO,
     Heuristic,
     HeuristicMask,
     HuRLPPO,
+    HuRLReward,
     JumpStart,
     MaskedDQN,
     PBRSReward,
     clone_heuristic,
 )
-from dtguided.integrations.sb3.kl import prior_kl
+from dtguided.integrations.sb3.guided import kl_divergence
 
 torch.set_num_threads(1)
 
@@ -81,7 +83,7 @@ def test_kls_penalty_is_the_kl_from_the_policy_to_the_prior():
     log_pi = logits - np.log(np.exp(logits).sum(1, keepdims=True))
     log_p = prior - np.log(np.exp(prior).sum(1, keepdims=True))
     expected = np.mean(np.sum(np.exp(log_pi) * (log_pi - log_p), axis=1))
-    got = prior_kl(torch.as_tensor(log_pi), torch.as_tensor(log_p))
+    got = kl_divergence(torch.as_tensor(log_pi), torch.as_tensor(log_p))
     assert float(got) == pytest.approx(expected, rel=1e-6)
 
 
@@ -168,6 +170,49 @@ def test_pbrs_rewards_telescope_over_an_episode():
     assert shaped == pytest.approx(raw - phi_0, abs=1e-6)
 
 
+def _position(states: np.ndarray) -> np.ndarray:
+    """The corridor's position over 9, the same for both actions: ``h(s) = s / 9``."""
+    s_ = np.asarray(states, np.float32).reshape(-1) / 9.0
+    return np.stack([s_, s_], axis=1)
+
+
+def test_shaping_zeroes_a_terminal_state_and_keeps_a_truncated_one():
+    """The corridor (state s, h(s) = s / 9): PBRS's and HuRL's terms by hand at a step, at
+    the terminal step into 9 (h = 0 there) and at the truncated step (h kept)."""
+    heuristic = Heuristic(_position, range=(0.0, 1.0))
+    pbrs = PBRSReward(_Corridor(), heuristic, (0.0, 1.0), gamma=0.9)
+    hurl = HuRLReward(_Corridor(), heuristic, (0.0, 1.0), gamma=0.9)
+    hurl.mixing = 0.5
+    for env in (pbrs, hurl):
+        env.reset(seed=0)
+    rewards = [(pbrs.step(1)[1], hurl.step(1)[1]) for _ in range(9)]  # to 9: terminated
+    assert rewards[0] == pytest.approx((1 + 0.9 / 9, 1 + 0.5 * 0.9 / 9))
+    assert rewards[-1] == pytest.approx((1 - 8 / 9, 1.0))  # h(terminal) = 0
+    for env in (pbrs, hurl):
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(1)
+    for _ in range(17):  # stay at 3 until the 20-step limit truncates the episode
+        last = (pbrs.step(0), hurl.step(0))
+    assert last[0][2] is False and last[0][3] is True  # truncated, not terminated
+    assert (last[0][1], last[1][1]) == pytest.approx((1 + (0.9 - 1) * 3 / 9, 1 + 0.45 * 3 / 9))
+
+
+def test_hurl_ppo_discounts_by_lambda_gamma():
+    model = HuRLPPO(
+        "MlpPolicy",
+        _Corridor,
+        Heuristic(_position, range=(0.0, 1.0)),
+        (0.0, 1.0),
+        n_steps=64,
+        batch_size=32,
+        seed=0,
+    )
+    model.learn(64)  # one rollout, from step 0: lambda = 0.95
+    assert model.rollout_buffer.gamma == pytest.approx(0.95 * 0.99)
+    assert model.get_env().get_attr("mixing") == [pytest.approx(0.95)]
+
+
 def test_a_mask_removes_exactly_the_impossible_actions():
     env = HeuristicMask(_lake(), _heuristic())
     env.reset(seed=0)  # state 0, the top left corner: left and up run into the border
@@ -212,11 +257,13 @@ def test_cloning_the_heuristic_agrees_with_the_dt_agent_and_counts_its_steps():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["dt-ppo", "kl", "jsrl", "pbrs", "hurl", "masked-dqn"])
+@pytest.mark.parametrize("method", ["dt-ppo", "dt-dqn", "kl", "jsrl", "pbrs", "hurl", "masked-dqn"])
 def test_every_method_trains_on_frozen_lake_and_round_trips_with_its_heuristic(tmp_path, method):
     heuristic, small = _heuristic(), {"n_steps": 128, "batch_size": 64, "seed": 0}
     if method == "dt-ppo":
         model = DTGuidedPPO("MlpPolicy", Monitor(_lake()), utility=heuristic, **small)
+    elif method == "dt-dqn":
+        model = DTGuidedDQN("MlpPolicy", Monitor(_lake()), heuristic, learning_starts=64, seed=0)
     elif method == "kl":
         model = KLPPO("MlpPolicy", Monitor(_lake()), heuristic, **small)
     elif method == "jsrl":
@@ -234,8 +281,8 @@ def test_every_method_trains_on_frozen_lake_and_round_trips_with_its_heuristic(t
     loaded = type(model).load(tmp_path / "model", env=model.get_env())
     after, _ = loaded.predict(states, deterministic=True)
     np.testing.assert_array_equal(before, after)
-    if method in ("kl", "masked-dqn"):  # the heuristic travels with the model
-        kept = loaded.heuristic
+    if method in ("dt-dqn", "kl", "masked-dqn"):  # the heuristic travels with the model
+        kept = loaded.guide.heuristic if method == "dt-dqn" else loaded.heuristic
         np.testing.assert_array_equal(kept.possible(states, 4), heuristic.possible(states, 4))
 
 

@@ -65,7 +65,7 @@ def _curves(ax, cells: list[Cell], title: str, steps: bool = False) -> None:
     """One panel: each cell's mean return over seeds with a 95% band, smoothed over
     :data:`SMOOTHING` episodes, against the training episode or (``steps``) the environment
     steps used so far, a warm start's counted, up to the panel's interaction budget (a
-    curve starts once every run has ended an episode)."""
+    curve starts once every run has ended an episode, and ends where its shortest run does)."""
     colours = method_colours(c.method for c in cells)
     budget = interaction_budget(cells) if steps else None
     for cell in sorted(cells, key=lambda c: method_order(c.method)):

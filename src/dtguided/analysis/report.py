@@ -88,8 +88,9 @@ class Section:
 
 
 #: How far, as a share of the range's span, stored returns may leave the declared range: a
-#: return is a float32 sum of an episode's rewards, whose rounding grows with its length (an
-#: 8x8 maze's capped episode, -1 in exact arithmetic, sums to -1.00003).
+#: return is a float32 sum of an episode's rewards, whose rounding grows with its length (a
+#: maze's capped episode, -1 in exact arithmetic, sums to -1.00003 in some of the injection
+#: study's runs).
 RANGE_SLACK = 1e-4
 
 
@@ -257,8 +258,8 @@ def _phases_table(
     return Table(header, rows, caption)
 
 
-#: The interaction table's budgets, as shares of the fewest environment steps any run of the
-#: problem took in all (so that every run reaches every budget).
+#: The interaction table's budgets, as shares of the fewest environment steps any run of a
+#: learning method took in all on the problem (so that every learner's run reaches each).
 INTERACTION_SHARES = (0.25, 0.5, 1.0)
 
 
@@ -306,7 +307,7 @@ def interaction_table(cells: list[Cell], problem: str, preset: str) -> Table | N
         "before its first episode (the third column: the median over runs), mean over seeds "
         "[95% CI]; N a quarter, a half and all of the total steps of the shortest run of a "
         "method that learns; '-' where a run has no episode by then (its warm start used "
-        "them)."
+        "them) or has stopped before (the DT agent's runs are shorter than a learner's)."
     )
     return Table(header, rows, caption)
 

@@ -59,13 +59,14 @@ def budget_means(returns: np.ndarray, ends: np.ndarray, budget: float) -> np.nda
 def at_steps(values: np.ndarray, ends: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """``[runs, len(steps)]``: each run's value of the last episode that had ended by each of
     ``steps`` environment steps (``values`` and ``ends`` ``[runs, E]``, ``ends`` increasing
-    along a run, NaN past its last episode); NaN where a run had ended no episode yet."""
+    along a run, NaN past its last episode); NaN where a run had ended no episode yet, and
+    past its last episode's end (the run did not go on)."""
     out = np.full((values.shape[0], len(steps)), np.nan)
     for run in range(values.shape[0]):
         known = ~np.isnan(ends[run])
         last = np.searchsorted(ends[run][known], steps, side="right") - 1
-        ended = last >= 0
-        out[run, ended] = values[run][known][last[ended]]
+        within = (last >= 0) & (steps <= ends[run][known].max(initial=-np.inf))
+        out[run, within] = values[run][known][last[within]]
     return out
 
 

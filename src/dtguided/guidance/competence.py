@@ -27,7 +27,9 @@ The cap also weighs DT-guided PPO's distillation, sample by sample (:func:`trust
 toward the policy that collected a sample is a pull toward the guided policy only where the
 guidance acted; on a probe, or under a cap near 0, the collected policy is the network's own
 old one, and the pull would only hold the network back where the rule has found the utility
-wrong.
+wrong. The trust follows the rule's verdict only: once the time schedule's w is 0,
+distillation goes on as the fixed schedule's does (the withdrawal study's choice,
+``docs/method.md``).
 
 The decision is taken at episode ends, not at updates, so a harmful utility is noticed within
 the first rollout, before the network has changed: on cart pole with an inverted utility a
@@ -115,8 +117,10 @@ def trust(competence: Competence) -> jax.Array:
 
 def welch_t(a: jax.Array, a_count: jax.Array, b: jax.Array, b_count: jax.Array) -> jax.Array:
     """Welch's t of ``mean(a) - mean(b)`` over the first ``min(count, WINDOW)`` entries of each
-    ring; with one ``b``, that draw's t against ``a`` (``b`` taken to have ``a``'s variance);
-    0 with fewer than two ``a`` or no ``b``, or where the spreads are 0 and the means equal."""
+    ring; with one ``b``, that draw's t against ``a`` (``b`` taken to have ``a``'s variance:
+    where the ``a`` are all equal, one ``b`` that differs gives an infinite t, so one probe
+    decides); 0 with fewer than two ``a`` or no ``b``, or where the spreads are 0 and the
+    means equal."""
     n_a, n_b = jnp.minimum(a_count, WINDOW), jnp.minimum(b_count, WINDOW)
     offset = a[0]  # equal returns then differ by exactly 0 (float32 means need not agree)
     mean_a, var_a = _moments(a - offset, n_a)

@@ -54,11 +54,12 @@ class InjectionStudy(Study):
             section.text.append(
                 "Figures: the learning curves against the environment steps used, a warm "
                 "start's counted before its first episode, up to the steps every learning "
-                "run of the panel reached (a curve starts once every run has ended an episode)."
+                "run of the panel reached (a curve starts once every run has ended an episode, "
+                "and ends where its shortest run does: the DT agent's runs are shorter)."
             )
         studied = [c for c in true_utility if c.problem in problems_of(ours)]
         aggregates = rliable_section(studied, preset, folder, equal_interaction=True)
-        sections = [section] if section.tables else []
+        sections = [section] if section.tables or section.figures else []
         return sections + ([aggregates] if aggregates is not None and aggregates.tables else [])
 
 

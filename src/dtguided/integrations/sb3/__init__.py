@@ -19,12 +19,18 @@ Needs the optional extra ``dtguided[sb3]`` (install ``torch==2.13.0`` first on C
 from dtguided.integrations.sb3.callbacks import EpisodeReturns
 from dtguided.integrations.sb3.cloning import clone_heuristic
 from dtguided.integrations.sb3.dqn import DTGuidedDQN, MaskedDQN, sb3_dqn_arguments
-from dtguided.integrations.sb3.guided import DTGuidedPolicy, DTGuidedPPO, Guide
+from dtguided.integrations.sb3.guided import (
+    DTGuidedPolicy,
+    DTGuidedPPO,
+    Guide,
+    GuidedRolloutBuffer,
+    GuidedSamples,
+)
 from dtguided.integrations.sb3.heuristic import Heuristic, batched
 from dtguided.integrations.sb3.jsrl import JumpStart
 from dtguided.integrations.sb3.kl import KLPPO
 from dtguided.integrations.sb3.masking import HeuristicMask
-from dtguided.integrations.sb3.shaping import HuRLPPO, PBRSReward
+from dtguided.integrations.sb3.shaping import HuRLPPO, HuRLReward, PBRSReward
 
 __all__ = [
     "KLPPO",
@@ -33,9 +39,12 @@ __all__ = [
     "DTGuidedPolicy",
     "EpisodeReturns",
     "Guide",
+    "GuidedRolloutBuffer",
+    "GuidedSamples",
     "Heuristic",
     "HeuristicMask",
     "HuRLPPO",
+    "HuRLReward",
     "JumpStart",
     "MaskedDQN",
     "PBRSReward",

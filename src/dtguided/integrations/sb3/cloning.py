@@ -3,9 +3,11 @@
 ``steps = clone_heuristic(model, heuristic)`` lets the DT agent (actions drawn from ``p_DT``)
 act in the model's environment for ``demo_steps`` steps, then fits the model's policy to its
 actions, as the JAX engine's ``bc-dt-ppo`` does: ``bc_steps`` Adam steps on minibatches drawn
-uniformly from the demonstrated steps, cross-entropy on the actions plus, for an actor-critic,
-``vf_coef`` times the squared error of the value against the discounted returns; a DQN's
-Q-network is fitted by the cross-entropy of its softmax. It returns the environment steps
+uniformly from the steps of the episodes that ended within the data, cross-entropy on the
+actions plus, for an actor-critic, ``vf_coef`` times the squared error of the value against
+the discounted returns; a DQN's Q-network is fitted by the cross-entropy of its softmax. Where
+it differs from the engine's: it steps the model's own optimiser (SB3's Adam, without PPO's
+gradient clipping). It returns the environment steps
 the demonstrations used, which a fair comparison counts as the method's interaction (the
 injection study's rule: ``results/injection/README.md``). Train with ``model.learn`` after;
 SB3 counts the learner's own steps from 0 (``reset_num_timesteps``), so keep the returned
@@ -22,6 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.dqn.policies import DQNPolicy
 
 from dtguided.algos.imitation import BC_STEPS
+from dtguided.integrations.sb3.guided import DTGuidedPolicy
 from dtguided.integrations.sb3.heuristic import Heuristic
 
 #: The DT agent's steps watched by default: DT-guided PPO's guidance horizon (``bc-dt-ppo``'s).
@@ -50,13 +53,21 @@ def demonstrate(
 
 
 def _returns(reward: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
-    """Discounted returns to the end of each episode (a last unfinished one: to the data's)."""
+    """Discounted returns to the end of each episode ``[steps, n_envs]``."""
     out = np.zeros_like(reward, dtype=np.float64)
     running = np.zeros(reward.shape[1])
     for t in range(reward.shape[0] - 1, -1, -1):
         running = reward[t] + gamma * running * (1.0 - done[t])
         out[t] = running
     return out
+
+
+def _whole(done: np.ndarray) -> np.ndarray:
+    """``bool [steps, n_envs]``: the steps of episodes that ended within the data (an
+    unfinished last episode has no return to fit the critic to), as the engine's cloning."""
+    steps = np.arange(done.shape[0])[:, None]
+    last_end = np.where(done.any(0), done.shape[0] - 1 - np.argmax(done[::-1], axis=0), -1)
+    return steps <= last_end
 
 
 def clone_heuristic(
@@ -70,17 +81,24 @@ def clone_heuristic(
     """Fit ``model``'s policy to the DT agent's actions (module docstring); the environment
     steps used."""
     policy = model.policy
+    if isinstance(policy, DTGuidedPolicy):
+        raise ValueError("clone into a plain SB3 policy: DT-guided PPO's acts on the heuristic")
     if not (isinstance(policy, DQNPolicy) or hasattr(policy, "evaluate_actions")):
         raise ValueError(
             f"cloning needs an actor-critic (PPO, A2C, MaskablePPO) or a DQN policy, not "
             f"{type(policy).__name__}"
         )
     demos = demonstrate(model, heuristic, demo_steps, seed)
-    n = demos["action"].shape[0] * demos["action"].shape[1]
-    obs = demos["obs"].reshape(n, *demos["obs"].shape[2:])
-    actions = th.as_tensor(demos["action"].reshape(n), device=policy.device)
     gamma = float(getattr(model, "gamma", 0.99))
-    returns = _returns(demos["reward"], demos["done"], gamma).reshape(n)
+    kept = _whole(demos["done"])
+    if not kept.any():
+        raise ValueError(
+            f"no episode ended within demo_steps={demo_steps}: watch the DT agent longer"
+        )
+    obs = demos["obs"][kept]
+    n = len(obs)
+    actions = th.as_tensor(demos["action"][kept], device=policy.device)
+    returns = _returns(demos["reward"], demos["done"], gamma)[kept]
     obs_tensor, _ = policy.obs_to_tensor(obs)
     returns_tensor = th.as_tensor(returns, dtype=th.float32, device=policy.device)
     vf_coef = float(getattr(model, "vf_coef", 0.5))

@@ -14,7 +14,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from dtguided.algos.methods.mask_ppo import MASKED_LOGIT
 from dtguided.guidance.schedules import GuidanceSchedule, linear
 from dtguided.integrations.sb3.guided import Guide
-from dtguided.integrations.sb3.heuristic import BatchUtility, Heuristic, as_heuristic
+from dtguided.integrations.sb3.heuristic import BatchUtility, Heuristic, as_heuristic, batch_of
 
 
 class ExploringDQN(DQN):
@@ -43,20 +43,23 @@ class ExploringDQN(DQN):
 class DTGuidedDQN(ExploringDQN):
     """SB3's DQN whose exploratory actions are drawn from ``w * p_DT + (1 - w) * uniform``
     (the JAX engine's ``epsilon`` fusion, ``docs/dqn.md``); its greedy actions and TD targets
-    are DQN's own. Saving and loading are SB3's without the utility: pass it again after
-    ``load``."""
+    are DQN's own. Its guide (the heuristic and schedule) is saved with the model."""
 
     def __init__(
         self,
         policy: Any,
         env: Any,
-        utility: Heuristic | BatchUtility,
-        temperature: float = 0.5,
+        utility: Heuristic | BatchUtility | None = None,
+        temperature: float | None = None,
         guidance: GuidanceSchedule | None = None,
-        prior: str = "softmax",
+        prior: str | None = None,
         **kwargs: Any,
     ):
-        self.guide = Guide(as_heuristic(utility, temperature, prior), guidance or linear(10_000))
+        if utility is None and kwargs.get("_init_setup_model", True):
+            raise ValueError("DTGuidedDQN needs a heuristic (utility=...)")
+        if utility is not None:  # None: SB3's load, which restores the saved guide after this
+            heuristic = as_heuristic(utility, temperature, prior)
+            self.guide = Guide(heuristic, guidance or linear(10_000))
         super().__init__(policy, env, **kwargs)
 
     @property
@@ -88,7 +91,8 @@ class MaskedQNetwork(QNetwork):
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
         q = super().forward(obs)
-        possible = self.heuristic.possible(obs.detach().cpu().numpy(), q.shape[-1])
+        batch = batch_of(obs.detach().cpu().numpy(), self.observation_space)
+        possible = self.heuristic.possible(batch, q.shape[-1])
         masked = th.as_tensor(np.where(possible, 0.0, MASKED_LOGIT), dtype=q.dtype, device=q.device)
         return q + masked
 
@@ -115,6 +119,8 @@ class MaskedDQN(ExploringDQN):
     policy_aliases = {"MlpPolicy": MaskedDQNPolicy}  # noqa: RUF012 (SB3's class attribute)
 
     def __init__(self, policy: Any, env: Any, heuristic: Heuristic | None = None, **kwargs: Any):
+        if heuristic is None and kwargs.get("_init_setup_model", True):
+            raise ValueError("MaskedDQN needs a heuristic")
         self.heuristic = heuristic  # None: SB3's load, which restores the saved one after this
         if heuristic is not None:
             heuristic.require("impossible", "masking")

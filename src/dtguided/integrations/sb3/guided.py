@@ -37,7 +37,13 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from dtguided.algos.ppo import DISTILLATION_TARGETS
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.schedules import GuidanceSchedule, linear
-from dtguided.integrations.sb3.heuristic import BatchUtility, Heuristic, as_heuristic
+from dtguided.integrations.sb3.heuristic import (
+    BatchUtility,
+    Heuristic,
+    as_heuristic,
+    batch_of,
+    check_env,
+)
 
 #: The observation spaces whose batch is one array, as a utility takes it.
 _OBSERVATIONS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
@@ -123,11 +129,14 @@ class Guide:
         return guidance_term(self.weight(env_steps, minibatches), stored)
 
 
+def kl_divergence(log_p: th.Tensor, log_q: th.Tensor) -> th.Tensor:
+    """``KL(p || q)`` of log-probs over the last axis, mean over the minibatch."""
+    return (log_p.exp() * (log_p - log_q)).sum(-1).mean()
+
+
 def distillation_loss(net_logits: th.Tensor, target: th.Tensor) -> th.Tensor:
-    """``KL(target || pi_net)``, mean over the minibatch, ``target`` (log-probs) held fixed."""
-    target = target.detach()
-    own = th.log_softmax(net_logits, dim=-1)
-    return (target.exp() * (target - own)).sum(-1).mean()
+    """``KL(target || pi_net)``, ``target`` (log-probs) held fixed."""
+    return kl_divergence(target.detach(), th.log_softmax(net_logits, dim=-1))
 
 
 class _WithLoss(th.autograd.Function):
@@ -174,8 +183,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
     fixed_weight: float | None = None
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, *args, **kw):
-        if not isinstance(action_space, spaces.Discrete):
-            raise ValueError("DT guidance needs a Discrete action space")
+        check_env(action_space, "DT guidance")
         if not isinstance(observation_space, _OBSERVATIONS):
             raise ValueError(
                 "DT guidance needs a Box, Discrete, MultiDiscrete or MultiBinary observation "
@@ -192,7 +200,7 @@ class DTGuidedPolicy(ActorCriticPolicy):
             acting = stored = np.zeros((obs.shape[0], actions), dtype=np.float32)
         else:
             acting, stored = self.guide.terms(
-                obs.detach().cpu().numpy(),
+                batch_of(obs.detach().cpu().numpy(), self.observation_space),
                 actions,
                 self.env_steps,
                 self.minibatches,
@@ -322,9 +330,9 @@ class DTGuidedPPO(PPO):
         policy: str | type[DTGuidedPolicy],
         env: Any,
         utility: Heuristic | BatchUtility | None = None,
-        temperature: float = 0.5,
+        temperature: float | None = None,
         guidance: GuidanceSchedule | None = None,
-        prior: str = "softmax",
+        prior: str | None = None,
         update_guidance: str = "stored",
         distillation: float = 0.3,
         distillation_target: str = "collected",

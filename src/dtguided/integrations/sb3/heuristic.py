@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -161,8 +162,29 @@ class Heuristic:
         return ~ruled_out | np.all(ruled_out, axis=-1, keepdims=True)
 
 
-def as_heuristic(utility: Heuristic | BatchUtility, temperature: float, prior: str) -> Heuristic:
-    """A heuristic as given, or a bare utility function with the prior's settings."""
+def as_heuristic(
+    utility: Heuristic | BatchUtility, temperature: float | None, prior: str | None
+) -> Heuristic:
+    """A heuristic as given (its own prior: a ``temperature`` or ``prior`` beside it is an
+    error), or a bare utility function with the prior's settings (default softmax at 0.5)."""
     if isinstance(utility, Heuristic):
+        if temperature is not None or prior is not None:
+            raise ValueError(
+                f"heuristic {utility.name!r} carries its own prior: set temperature and prior "
+                "on the Heuristic, not beside it"
+            )
         return utility
-    return Heuristic(utility, temperature, prior)
+    return Heuristic(utility, 0.5 if temperature is None else temperature, prior or "softmax")
+
+
+def check_env(space: gym.spaces.Space, method: str) -> None:
+    """Refuse, naming the method, an action space that is not ``Discrete``."""
+    if not isinstance(space, gym.spaces.Discrete):
+        raise ValueError(f"{method} needs a Discrete action space, not {space}")
+
+
+def batch_of(obs: np.ndarray, space: gym.spaces.Space) -> np.ndarray:
+    """A batch of observations ``[B, *space.shape]``: SB3's buffers keep a ``Discrete``
+    observation as ``[1]``, where the environment (and acting) gives a scalar; the utility
+    sees one form."""
+    return np.asarray(obs).reshape(-1, *space.shape)

@@ -24,7 +24,11 @@ import gymnasium as gym
 import numpy as np
 
 from dtguided.algos.methods.jsrl_ppo import evaluated, guide_share, guide_steps, start_curriculum
-from dtguided.integrations.sb3.heuristic import Heuristic
+from dtguided.integrations.sb3.heuristic import Heuristic, check_env
+
+#: The most steps the guide may take inside one ``reset`` before it is an error: an environment
+#: whose episodes never end (no time limit) would otherwise keep ``reset`` from returning.
+MAX_GUIDE_STEPS = 1_000_000
 
 
 class JumpStart(gym.Wrapper):
@@ -42,8 +46,7 @@ class JumpStart(gym.Wrapper):
         seed: int = 0,
     ):
         super().__init__(env)
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise ValueError(f"JSRL needs a Discrete action space, not {env.action_space}")
+        check_env(env.action_space, "JSRL")
         if horizon is not None and horizon < 1:
             raise ValueError(f"horizon must be None (the guide's) or >= 1, got {horizon}")
         if calibration < 1 or stages < 1 or window < 1:
@@ -71,6 +74,7 @@ class JumpStart(gym.Wrapper):
         return float(guide_steps(guide_share(self.curriculum, self.stages), total))
 
     def reset(self, **kwargs: Any):
+        taken = 0
         while True:
             obs, info = self.env.reset(**kwargs)
             kwargs.pop("seed", None)  # a seed starts the first episode only
@@ -80,6 +84,12 @@ class JumpStart(gym.Wrapper):
                 action = self.heuristic.act(np.asarray(obs)[None], self._actions(), self.rng)
                 obs, reward, terminated, truncated, info = self.env.step(int(action[0]))
                 self.guide_steps += 1
+                taken += 1
+                if taken > MAX_GUIDE_STEPS:
+                    raise RuntimeError(
+                        f"JSRL's guide took {MAX_GUIDE_STEPS:,} steps in one reset without "
+                        "handing over: does the environment end its episodes (a TimeLimit)?"
+                    )
                 self._count(reward)
                 if terminated or truncated:
                     self._episode_end(whole=True)

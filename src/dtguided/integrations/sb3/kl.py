@@ -14,13 +14,14 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from dtguided.guidance.schedules import GuidanceSchedule, linear
-from dtguided.integrations.sb3.guided import check_schedule, with_loss
-from dtguided.integrations.sb3.heuristic import BatchUtility, Heuristic, as_heuristic
-
-
-def prior_kl(log_probs: th.Tensor, log_prior: th.Tensor) -> th.Tensor:
-    """``KL(pi || p_DT)`` averaged over a minibatch (``log_probs`` of every action)."""
-    return (log_probs.exp() * (log_probs - log_prior)).sum(-1).mean()
+from dtguided.integrations.sb3.guided import check_schedule, kl_divergence, with_loss
+from dtguided.integrations.sb3.heuristic import (
+    BatchUtility,
+    Heuristic,
+    as_heuristic,
+    batch_of,
+    check_env,
+)
 
 
 class KLPolicy(ActorCriticPolicy):
@@ -29,14 +30,19 @@ class KLPolicy(ActorCriticPolicy):
     heuristic: Heuristic | None = None
     beta: float = 0.0
 
+    def __init__(self, observation_space, action_space, *args, **kwargs):
+        check_env(action_space, "KL to the prior")
+        super().__init__(observation_space, action_space, *args, **kwargs)
+
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor):
         values, log_prob, entropy = super().evaluate_actions(obs, actions)
         if self.heuristic is None or self.beta == 0.0:
             return values, log_prob, entropy
         num_actions = int(self.action_space.n)
-        log_prior = self.heuristic.log_prior(obs.detach().cpu().numpy(), num_actions)
+        batch = batch_of(obs.detach().cpu().numpy(), self.observation_space)
+        log_prior = th.as_tensor(self.heuristic.log_prior(batch, num_actions), device=obs.device)
         log_probs = th.log_softmax(self.get_distribution(obs).distribution.logits, dim=-1)
-        penalty = self.beta * prior_kl(log_probs, th.as_tensor(log_prior, device=obs.device))
+        penalty = self.beta * kl_divergence(log_probs, log_prior)
         return values, with_loss(log_prob, penalty), entropy
 
 
@@ -52,23 +58,34 @@ class KLPPO(PPO):
         policy: Any,
         env: Any,
         utility: Heuristic | BatchUtility | None = None,
-        temperature: float = 0.5,
+        temperature: float | None = None,
         guidance: GuidanceSchedule | None = None,
-        prior: str = "softmax",
+        prior: str | None = None,
         strength: float = 1.0,
         **kwargs: Any,
     ):
         if strength < 0:
             raise ValueError(f"strength must be >= 0, got {strength}")
+        if utility is None and kwargs.get("_init_setup_model", True):
+            raise ValueError("KLPPO needs a heuristic (utility=...)")
         # None: SB3's load, which restores the saved heuristic after this
         self.heuristic = None if utility is None else as_heuristic(utility, temperature, prior)
         self.schedule = guidance or linear(10_000)
         check_schedule(self.schedule)
+        if self.schedule.kind == "per-call":
+            raise ValueError(
+                "KLPPO's beta follows environment steps: schedule 'per-call' counts "
+                "minibatches, the JAX engine's kl-ppo only"
+            )
         self.strength = strength
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
+        if not isinstance(self.policy, KLPolicy):
+            raise ValueError(
+                f"KLPPO needs a KLPolicy ('MlpPolicy'), not {type(self.policy).__name__}"
+            )
         self.policy.heuristic = self.heuristic
 
     @property

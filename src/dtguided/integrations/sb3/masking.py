@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dtguided.integrations.sb3.heuristic import Heuristic
+from dtguided.integrations.sb3.heuristic import Heuristic, check_env
 
 
 class HeuristicMask(gym.Wrapper):
@@ -23,8 +23,7 @@ class HeuristicMask(gym.Wrapper):
 
     def __init__(self, env: gym.Env, heuristic: Heuristic):
         super().__init__(env)
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise ValueError(f"masking needs a Discrete action space, not {env.action_space}")
+        check_env(env.action_space, "masking")
         heuristic.require("impossible", "masking")
         self.heuristic = heuristic
         self._obs: Any = None

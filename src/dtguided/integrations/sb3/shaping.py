@@ -4,9 +4,9 @@ reward wrapper) and HuRL (a PPO whose discount follows its schedule).
 The state value is the JAX engine's (``guidance.heuristic``): the utility's mean under
 ``p_DT``, mapped from the heuristic's ``range`` onto ``value_range``, which should be one
 step's reward range (the engine's default ``potential="reward"``: the shaping terms are then
-of a reward's size, where an episode's return range made Breakout's potential a hundred
-rewards tall). ``h(s') = 0`` where ``s'`` is terminal; a truncated step's ``s'`` keeps its
-value. Logged returns (``Monitor`` inside the wrapper) stay the environment's.
+of a reward's size; ``results/injection/README.md`` measures what the return's range cost).
+``h(s') = 0`` where ``s'`` is terminal; a truncated step's ``s'`` keeps its value. Logged
+returns (``Monitor`` inside the wrapper) stay the environment's.
 """
 
 from __future__ import annotations
@@ -16,12 +16,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from dtguided.algos.methods.hurl_ppo import mixing, reshaped_reward
 from dtguided.algos.methods.pbrs_ppo import shaped_reward
-from dtguided.integrations.sb3.heuristic import Heuristic
+from dtguided.integrations.sb3.heuristic import Heuristic, check_env
 
 
 class _HeuristicValue(gym.Wrapper):
@@ -29,8 +30,7 @@ class _HeuristicValue(gym.Wrapper):
 
     def __init__(self, env: gym.Env, heuristic: Heuristic, value_range: tuple[float, float]):
         super().__init__(env)
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise ValueError(f"shaping needs a Discrete action space, not {env.action_space}")
+        check_env(env.action_space, "shaping")
         heuristic.require("range", "shaping (the utility read as a state value)")
         low, high = (float(v) for v in value_range)
         if not low < high:
@@ -116,6 +116,8 @@ class HuRLPPO(PPO):
             raise ValueError(f"steps must be >= 1, got {steps}")
         self.initial_lambda, self.hurl_steps, self.base_gamma = initial_lambda, steps, gamma
         if heuristic is None:  # SB3's load: the environment given is already wrapped
+            if kwargs.get("_init_setup_model", True):
+                raise ValueError("HuRLPPO needs a heuristic")
             super().__init__(policy, env, gamma=gamma, **kwargs)
             return
         if value_range is None:
@@ -126,7 +128,9 @@ class HuRLPPO(PPO):
         make = env if factory else (lambda: env)
 
         def wrapped() -> gym.Env:
-            return HuRLReward(Monitor(make()), heuristic, value_range, gamma)
+            made = make()
+            logged = made if is_wrapped(made, Monitor) else Monitor(made)
+            return HuRLReward(logged, heuristic, value_range, gamma)
 
         super().__init__(policy, DummyVecEnv([wrapped] * n_envs), gamma=gamma, **kwargs)
 
@@ -136,6 +140,11 @@ class HuRLPPO(PPO):
         return float(mixing(self.num_timesteps, self.initial_lambda, self.hurl_steps))
 
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps) -> bool:
+        if not all(env.env_is_wrapped(HuRLReward)):
+            raise ValueError(
+                "HuRLPPO's environments must be HuRLReward-wrapped (a loaded model: pass "
+                "env=HuRLPPO(...).get_env() or DummyVecEnv of HuRLReward(Monitor(env), ...))"
+            )
         lam = self.mixing
         self.gamma = rollout_buffer.gamma = lam * self.base_gamma
         env.set_attr("mixing", lam)
