@@ -142,6 +142,14 @@ class Batch(NamedTuple):
 DISTILLATION_TARGETS = ("collected", "fused")
 
 
+def check_distillation(coefficient: float, target: str) -> None:
+    """Refuse a negative distillation coefficient or an unknown target."""
+    if coefficient < 0:
+        raise ValueError(f"distillation must be >= 0, got {coefficient}")
+    if target not in DISTILLATION_TARGETS:
+        raise ValueError(f"unknown distillation_target {target!r}; expected collected or fused")
+
+
 def distillation_loss(params: Params, batch: Batch) -> jax.Array:
     """``KL(target || pi_net)`` on the minibatch: pulls the network's own logits toward the
     guided policy, so that it has absorbed the prior's behaviour when the guidance weight

@@ -33,6 +33,7 @@ from dtguided.algos.ppo import (
     DISTILLATION_TARGETS,
     Batch,
     PPOConfig,
+    check_distillation,
     distillation_term,
     guided_minibatch,
     update,
@@ -90,13 +91,7 @@ class DTGuidedPPO(Method):
                 f"unknown update_guidance {self.update_guidance!r}; "
                 "expected stored, current or consistent"
             )
-        if self.distillation < 0:
-            raise ValueError(f"distillation must be >= 0, got {self.distillation}")
-        if self.distillation_target not in DISTILLATION_TARGETS:
-            raise ValueError(
-                f"unknown distillation_target {self.distillation_target!r}; "
-                "expected collected or fused"
-            )
+        check_distillation(self.distillation, self.distillation_target)
         if self.schedule.adapts and self.update_guidance != "stored":
             raise ValueError(
                 f"schedule {self.schedule.kind!r} needs update_guidance 'stored' (the update "

@@ -14,7 +14,13 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from dtguided.algos.methods.mask_ppo import MASKED_LOGIT
 from dtguided.guidance.schedules import GuidanceSchedule, linear
 from dtguided.integrations.sb3.guided import Guide
-from dtguided.integrations.sb3.heuristic import BatchUtility, Heuristic, as_heuristic, batch_of
+from dtguided.integrations.sb3.heuristic import (
+    BatchUtility,
+    Heuristic,
+    as_heuristic,
+    batch_of,
+    require_heuristic,
+)
 
 
 class ExploringDQN(DQN):
@@ -55,8 +61,7 @@ class DTGuidedDQN(ExploringDQN):
         prior: str | None = None,
         **kwargs: Any,
     ):
-        if utility is None and kwargs.get("_init_setup_model", True):
-            raise ValueError("DTGuidedDQN needs a heuristic (utility=...)")
+        require_heuristic(utility, kwargs, "DTGuidedDQN")
         if utility is not None:  # None: SB3's load, which restores the saved guide after this
             heuristic = as_heuristic(utility, temperature, prior)
             self.guide = Guide(heuristic, guidance or linear(10_000))
@@ -119,8 +124,7 @@ class MaskedDQN(ExploringDQN):
     policy_aliases = {"MlpPolicy": MaskedDQNPolicy}  # noqa: RUF012 (SB3's class attribute)
 
     def __init__(self, policy: Any, env: Any, heuristic: Heuristic | None = None, **kwargs: Any):
-        if heuristic is None and kwargs.get("_init_setup_model", True):
-            raise ValueError("MaskedDQN needs a heuristic")
+        require_heuristic(heuristic, kwargs, "MaskedDQN")
         self.heuristic = heuristic  # None: SB3's load, which restores the saved one after this
         if heuristic is not None:
             heuristic.require("impossible", "masking")

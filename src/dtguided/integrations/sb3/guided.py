@@ -34,7 +34,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from dtguided.algos.ppo import DISTILLATION_TARGETS
+from dtguided.algos.ppo import check_distillation
 from dtguided.guidance.fusion import fuse, guidance_term
 from dtguided.guidance.schedules import GuidanceSchedule, linear
 from dtguided.integrations.sb3.heuristic import (
@@ -78,13 +78,7 @@ class Guide:
                 f"update_guidance {self.update_guidance!r} is not available with SB3; "
                 "expected stored or current"
             )
-        if self.distillation < 0:
-            raise ValueError(f"distillation must be >= 0, got {self.distillation}")
-        if self.distillation_target not in DISTILLATION_TARGETS:
-            raise ValueError(
-                f"unknown distillation_target {self.distillation_target!r}; "
-                "expected collected or fused"
-            )
+        check_distillation(self.distillation, self.distillation_target)
         self.entropies: list[float] = []  # p_DT's mean entropy per acting call, for the logger
 
     def __setstate__(self, state: dict) -> None:

@@ -177,6 +177,13 @@ def as_heuristic(
     return Heuristic(utility, 0.5 if temperature is None else temperature, prior or "softmax")
 
 
+def require_heuristic(given: object, kwargs: dict, method: str) -> None:
+    """Refuse a missing heuristic, except in SB3's ``load`` (``_init_setup_model=False``),
+    which restores the saved one after the constructor."""
+    if given is None and kwargs.get("_init_setup_model", True):
+        raise ValueError(f"{method} needs a heuristic")
+
+
 def check_env(space: gym.spaces.Space, method: str) -> None:
     """Refuse, naming the method, an action space that is not ``Discrete``."""
     if not isinstance(space, gym.spaces.Discrete):

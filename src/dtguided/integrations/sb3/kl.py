@@ -21,6 +21,7 @@ from dtguided.integrations.sb3.heuristic import (
     as_heuristic,
     batch_of,
     check_env,
+    require_heuristic,
 )
 
 
@@ -66,8 +67,7 @@ class KLPPO(PPO):
     ):
         if strength < 0:
             raise ValueError(f"strength must be >= 0, got {strength}")
-        if utility is None and kwargs.get("_init_setup_model", True):
-            raise ValueError("KLPPO needs a heuristic (utility=...)")
+        require_heuristic(utility, kwargs, "KLPPO")
         # None: SB3's load, which restores the saved heuristic after this
         self.heuristic = None if utility is None else as_heuristic(utility, temperature, prior)
         self.schedule = guidance or linear(10_000)

@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from dtguided.algos.methods.hurl_ppo import mixing, reshaped_reward
 from dtguided.algos.methods.pbrs_ppo import shaped_reward
-from dtguided.integrations.sb3.heuristic import Heuristic, check_env
+from dtguided.integrations.sb3.heuristic import Heuristic, check_env, require_heuristic
 
 
 class _HeuristicValue(gym.Wrapper):
@@ -116,8 +116,7 @@ class HuRLPPO(PPO):
             raise ValueError(f"steps must be >= 1, got {steps}")
         self.initial_lambda, self.hurl_steps, self.base_gamma = initial_lambda, steps, gamma
         if heuristic is None:  # SB3's load: the environment given is already wrapped
-            if kwargs.get("_init_setup_model", True):
-                raise ValueError("HuRLPPO needs a heuristic")
+            require_heuristic(heuristic, kwargs, "HuRLPPO")
             super().__init__(policy, env, gamma=gamma, **kwargs)
             return
         if value_range is None:
